@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
+from scipy import ndimage
 
 import pcsel
 from pcsel import baselines, datasets
@@ -121,3 +124,216 @@ def test_contour_tree_needs_volumes_similarity_map_does_not():
     sel = pcsel.select(levels, epsilon=0.5, method="similarity-map", jobs=1)
     assert "contour-tree" not in sel.baselines
     assert sel.representatives == sel.baselines["similarity-map"]
+
+
+# ----------------------------------------------------------------------------- reference implementation
+# The straightforward baselines as first written (one ``ndimage.label`` of each side per level, overlaps
+# by ``np.unique`` over whole volumes, one distance field per level, one joint histogram per pair): the
+# fast implementation in pcsel.baselines must give exactly the same relations, arcs, events and
+# representatives, and the same similarity map.
+
+_REF_UPPER = ndimage.generate_binary_structure(3, 3)
+_REF_LOWER = ndimage.generate_binary_structure(3, 1)
+
+
+def _ref_regions(volume, isovalue):
+    data = np.asarray(volume.data)
+    finite = np.isfinite(data)
+    upper = finite & (data > isovalue)
+    lower = finite & ~upper
+    return ndimage.label(upper, structure=_REF_UPPER)[0], ndimage.label(lower, structure=_REF_LOWER)[0]
+
+
+def _ref_majority(labels):
+    labels = labels[labels > 0]
+    return 0 if labels.size == 0 else int(np.bincount(labels).argmax())
+
+
+def _ref_sides(volume, isovalue, comp, lab_u, lab_l):
+    v = comp.vertices[:, ::-1] if volume.axes == "zyx" else comp.vertices
+    idx = (v - np.asarray(volume.origin)) / np.asarray(volume.spacing)
+    shape = np.asarray(volume.data.shape) - 1
+    lo = np.clip(np.floor(idx + 1e-9).astype(np.int64), 0, shape)
+    hi = np.clip(np.ceil(idx - 1e-9).astype(np.int64), 0, shape)
+    data = np.asarray(volume.data)
+    up_is_lo = data[lo[:, 0], lo[:, 1], lo[:, 2]] > isovalue
+    up = np.where(up_is_lo[:, None], lo, hi)
+    dn = np.where(up_is_lo[:, None], hi, lo)
+    return (_ref_majority(lab_u[up[:, 0], up[:, 1], up[:, 2]]),
+            _ref_majority(lab_l[dn[:, 0], dn[:, 1], dn[:, 2]]))
+
+
+def _ref_overlaps(a, b):
+    both = (a > 0) & (b > 0)
+    if not both.any():
+        return set()
+    m = int(b.max()) + 1
+    return {(int(c) // m, int(c) % m) for c in np.unique(a[both].astype(np.int64) * m + b[both])}
+
+
+def ref_contour_tree(volumes, isovalues, components):
+    n = len(components)
+    sides, labels = [], []
+    for i in range(n):
+        if not components[i]:
+            sides.append([])
+            labels.append(None)
+            continue
+        lab_u, lab_l = _ref_regions(volumes[i], float(isovalues[i]))
+        sides.append([_ref_sides(volumes[i], float(isovalues[i]), c, lab_u, lab_l) for c in components[i]])
+        labels.append((lab_u, lab_l))
+    relations = []
+    for i in range(n - 1):
+        if labels[i] is None or labels[i + 1] is None:
+            continue
+        over_u = _ref_overlaps(labels[i][0], labels[i + 1][0])
+        over_l = _ref_overlaps(labels[i][1], labels[i + 1][1])
+        for k, (a, b) in enumerate(sides[i]):
+            for k2, (a2, b2) in enumerate(sides[i + 1]):
+                if a and b and a2 and b2 and (a, a2) in over_u and (b, b2) in over_l:
+                    relations.append(((i, k), (i + 1, k2)))
+    succ, pred = {}, {}
+    for s, t in relations:
+        succ.setdefault(s, []).append(t)
+        pred.setdefault(t, []).append(s)
+
+    def regular(s, t):
+        return len(succ.get(s, ())) == 1 and len(pred.get(t, ())) == 1
+
+    arcs = []
+    for node in [(i, k) for i in range(n) for k in range(len(components[i]))]:
+        p = pred.get(node, [])
+        if len(p) == 1 and regular(p[0], node):
+            continue
+        arc = [node]
+        while len(succ.get(arc[-1], ())) == 1 and regular(arc[-1], succ[arc[-1]][0]):
+            arc.append(succ[arc[-1]][0])
+        arcs.append(arc)
+    events = {}
+    first = min((i for i in range(n) if components[i]), default=0)
+    last = max((i for i in range(n) if components[i]), default=0)
+    for arc in arcs:
+        head, tail = arc[0], arc[-1]
+        p = pred.get(head, [])
+        events[head] = ("first" if head[0] == first else "birth") if not p else ("merge" if len(p) > 1 else "split")
+        s = succ.get(tail, [])
+        why = ("last" if tail[0] == last else "death") if not s else ("splits" if len(s) > 1 else "joins")
+        events[tail] = events[head] + "+" + why if tail == head else why
+    reps = sorted({a[0] for a in arcs} | {a[-1] for a in arcs})
+    return relations, arcs, events, reps
+
+
+def ref_distance_fields(volumes, isovalues, max_voxels=40 ** 3):
+    out = []
+    for vol, v in zip(volumes, isovalues):
+        data = np.asarray(vol.data)
+        stride = max(1, int(math.ceil((data.size / max_voxels) ** (1.0 / 3.0))))
+        sub = data[::stride, ::stride, ::stride]
+        sp = tuple(float(s) * stride for s in vol.spacing)
+        upper = np.isfinite(sub) & (sub > v)
+        if upper.all() or not upper.any():
+            out.append(np.zeros(sub.size, np.float32))
+            continue
+        d = ndimage.distance_transform_edt(upper, sampling=sp) + ndimage.distance_transform_edt(~upper, sampling=sp)
+        out.append(d.astype(np.float32).ravel())
+    return np.stack(out)
+
+
+def ref_similarity_map(fields, bins=128):
+    fields = np.asarray(fields, dtype=np.float64)
+    top = float(fields.max()) if fields.size else 0.0
+    if top <= 0:
+        return np.zeros((fields.shape[0], fields.shape[0]))
+    q = np.minimum((fields / top * bins).astype(np.int64), bins - 1)
+    L, m = q.shape
+    marg = []
+    for i in range(L):
+        p = np.bincount(q[i], minlength=bins) / m
+        marg.append(-np.sum(p[p > 0] * np.log(p[p > 0])))
+    sim = np.zeros((L, L))
+    for i in range(L):
+        for j in range(i, L):
+            if marg[i] <= 0 or marg[j] <= 0:
+                continue
+            joint = np.bincount(q[i] * bins + q[j], minlength=bins * bins) / m
+            hxy = -np.sum(joint[joint > 0] * np.log(joint[joint > 0]))
+            val = 2.0 * (marg[i] + marg[j] - hxy) / (marg[i] + marg[j])
+            sim[i, j] = sim[j, i] = min(1.0, max(0.0, val))
+    return sim
+
+
+def _sweep(vol, count, lo=None, hi=None):
+    flo, fhi = vol.finite_range
+    lo = flo if lo is None else lo
+    hi = fhi if hi is None else hi
+    return [vol] * count, [lo + (i + 1) * (hi - lo) / (count + 1) for i in range(count)]
+
+
+def _nan_blob():
+    f = np.array(datasets.gauss_blob(28).data, dtype=np.float32)
+    f[:, 11:13, :] = np.nan                   # a NaN wall cuts the blobs
+    f[3, 4, 5] = np.inf
+    return Volume(f)
+
+
+def _series():
+    x, y, z = _grid(24)
+    vols = []
+    for t in range(6):
+        f = np.exp(-((x + 5) ** 2 + y * y + z * z) / 10.0)
+        if t >= 2:
+            c = 6.0 - 2.2 * (t - 2)
+            f = np.maximum(f, np.exp(-((x - c) ** 2 + y * y + z * z) / 10.0))
+        vols.append(Volume(f.astype(np.float32)))
+    return vols, [0.5] * 6
+
+
+def _shell():
+    x, y, z = _grid(30)
+    return Volume(np.abs(np.sqrt(x * x + y * y + z * z) - 7.0).astype(np.float32))
+
+
+CASES = {
+    "distorted-sphere": lambda: _sweep(datasets.distorted_sphere(24), 10),
+    "gauss-blob": lambda: _sweep(datasets.gauss_blob(32), 14),
+    "bucky-ball": lambda: _sweep(datasets.bucky_ball(36), 12, 0.3, 0.95),
+    "bucky-ball-full": lambda: _sweep(datasets.bucky_ball(32), 9),
+    "rayleigh-taylor": lambda: _sweep(datasets.rayleigh_taylor((24, 20, 40)), 16),
+    "two-blobs": lambda: ([two_blobs()] * 9, list(np.linspace(0.02, 0.7, 9))),
+    "shell": lambda: ([_shell()] * 7, [1.0, 2.5, 4.0, 5.5, 8.0, 9.5, 11.0]),
+    "nan-wall": lambda: _sweep(_nan_blob(), 10),
+    "uint8": lambda: _sweep(Volume((np.asarray(datasets.gauss_blob(24).data) * 250).astype(np.uint8)), 8),
+    "zyx-spacing": lambda: _sweep(Volume(np.asarray(datasets.gauss_blob(24).data)[:, :20, :22], (2.0, 1.0, 0.5),
+                                         (3.0, -1.0, 2.0), axes="zyx"), 9),
+    "descending": lambda: tuple(reversed(x) for x in _sweep(datasets.gauss_blob(24), 9)),
+    "time-series": _series,
+    "5jets": lambda: (datasets.five_jets(20, 4), [0.5] * 4),
+}
+
+
+@pytest.fixture(scope="module", params=sorted(CASES))
+def case(request):
+    volumes, isovalues = CASES[request.param]()
+    volumes, isovalues = list(volumes), [float(v) for v in isovalues]
+    comps = [level_components(v, iso, 0.0)[0] for v, iso in zip(volumes, isovalues)]
+    return request.param, volumes, isovalues, comps
+
+
+def test_contour_tree_equals_the_reference(case):
+    name, volumes, isovalues, comps = case
+    ct = baselines.contour_tree(volumes, isovalues, comps)
+    relations, arcs, events, reps = ref_contour_tree(volumes, isovalues, comps)
+    assert ct.representatives == reps
+    assert ct.relations == relations and ct.arcs == arcs and ct.events == events
+
+
+def test_similarity_map_equals_the_reference(case):
+    name, volumes, isovalues, comps = case
+    fields = baselines.distance_fields(volumes, isovalues)
+    ref_fields = ref_distance_fields(volumes, isovalues)
+    assert np.array_equal(fields, ref_fields)
+    sim, ref = baselines.similarity_map(fields), ref_similarity_map(ref_fields)
+    assert np.allclose(sim, ref, rtol=0, atol=1e-12)
+    for count in (1, 2, 3, len(isovalues)):
+        assert (baselines.similarity_representatives(sim, count)
+                == baselines.similarity_representatives(ref, count))

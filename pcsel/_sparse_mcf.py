@@ -18,9 +18,11 @@ motion of the clouds is removed. The solver therefore
 3. proves optimality over *all* ``n * m`` pairs: with the sparse duals
    ``u, v``, every reduced cost ``|a_i - b_j| - u_i - v_j`` must be
    ``>= -tol``, evaluated over k-d tree cells with triangle-inequality
-   pruning (never the full matrix). Violating pairs join the graph and the
-   problem is solved again; after a re-solve only pairs whose potentials
-   moved are rescanned, and one full scan closes the proof.
+   bounds (never the full matrix, see :class:`Certificate`). Violating pairs
+   join the graph and the problem is solved again. The exact minimum of
+   every evaluated cell pair is kept, and still bounds it after the
+   potentials move, so each later scan evaluates only the cell pairs the
+   move could have broken -- and is still a proof over all pairs.
 
 Negative reduced costs on edges already *in* the graph are the network
 simplex's own rounding (it priced those edges); they are accepted down to
@@ -29,9 +31,11 @@ bound on the plan's distance to the optimum (weak duality,
 :func:`duality_gap_bound`): ``eps * total mass`` plus the primal-dual
 residual, ``eps`` the largest violation over all pairs.
 
-Measured (2 shared cores): the network simplex dominates; Euclidean (W1)
-plans are degenerate, so a coarse plan predicts only 60-85 % of the fine
-support and the certificate takes 5-6 rounds. Warm-starting the first
+Measured (2 shared cores, 10k points): the network simplex dominates (2.2 s
+of 3.6 s; its first, cold solve alone 1.3 s); Euclidean (W1) plans are
+degenerate, so a coarse plan predicts only 60-85 % of the fine support and
+the certificate takes 5-6 rounds (scans: 0.25 s for the first, 0.05-0.1 s
+for the later ones with the kept bounds, 0.22 s each without). Warm-starting the first
 solve with lifted coarse potentials, or with a previous window's source
 potentials, made it slower, not faster.
 """
@@ -121,7 +125,7 @@ def _pair_cost(A: np.ndarray, B: np.ndarray, rows: np.ndarray, cols: np.ndarray)
 def _knn_edges(X: np.ndarray, Y: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """Edges from each point of ``X`` to its ``k`` nearest points of ``Y``."""
     k = min(k, Y.shape[0])
-    _, idx = cKDTree(Y).query(X, k=k)
+    _, idx = cKDTree(Y).query(X, k=k, workers=2)
     idx = np.asarray(idx, dtype=np.int64).reshape(X.shape[0], k)
     return np.repeat(np.arange(X.shape[0], dtype=np.int64), k), idx.ravel()
 
@@ -369,84 +373,237 @@ def make_cells(X: np.ndarray, leafsize: int = CELL_SIZE) -> Cells:
     return Cells(order, start, center, radius)
 
 
+def _ranges(start: np.ndarray, which: np.ndarray) -> np.ndarray:
+    """The positions ``start[c]:start[c + 1]`` of the cells ``which``, concatenated."""
+    sizes = start[which + 1] - start[which]
+    offs = np.repeat(start[which] - np.concatenate(([0], np.cumsum(sizes)[:-1])), sizes)
+    return offs + np.arange(offs.size)
+
+
 def _expand(cells: Cells, which: np.ndarray) -> np.ndarray:
     """Point indices of the given cells, concatenated."""
-    sizes = cells.start[which + 1] - cells.start[which]
-    offs = np.repeat(cells.start[which] - np.concatenate(([0], np.cumsum(sizes)[:-1])), sizes)
-    return cells.order[offs + np.arange(offs.size)]
+    return cells.order[_ranges(cells.start, which)]
+
+
+class Certificate:
+    """Dual certificate over all ``n * m`` pairs, proven cell pair by cell pair.
+
+    For a cell ``I`` of ``A`` (centre ``y``) and a cell ``K`` of ``B`` (centre
+    ``z``), every pair ``(i, j)`` in them has reduced cost
+
+        ``|a_i - b_j| - u_i - v_j >= |y - z| - e_I - f_K``,
+        ``e_I = max_i (|a_i - y| + u_i)``,  ``f_K = max_j (|b_j - z| + v_j)``
+
+    (triangle inequality). Only cell pairs where this bound is below a tiny
+    positive margin are evaluated exactly. For every evaluated pair of cells
+    the exact minimum ``L_IK`` of its reduced costs is kept, and on the next
+    :meth:`scan` it still bounds the pair's reduced costs under the new
+    potentials: ``L_IK - max_I du - max_K dv``, with ``du, dv`` the change of
+    the potentials after removing the constant the duals are defined up to
+    (``u + c, v - c``). After a re-solve that moved the potentials little,
+    most cell pairs near the plan are proven by that bound alone (measured at
+    10k points: 0.5-1.3 M pairs evaluated instead of 12 M). Every scan is a
+    proof over all pairs; the pairs are evaluated in vectorised batches, never
+    as the full matrix.
+    """
+
+    #: A-cells per block of the cell-pair bound matrix.
+    CELL_ROWS = 256
+    #: Pairs per evaluated batch (bounds the scan's temporary memory).
+    BATCH = 1 << 21
+    #: Above this many pairs per A-cell evaluated, cdist blocks per A-cell
+    #: are faster than gathered pair batches (measured: 0.22 s vs 1.2 s on
+    #: the 12 M pairs of a first scan at 10k points; 0.05 s vs 0.2 s the
+    #: other way round on 0.5 M pairs).
+    DENSE_PER_CELL = 4096
+
+    def __init__(self, A: np.ndarray, B: np.ndarray, cells_a: Cells, cells_b: Cells,
+                 per_line: int = ADD_PER_LINE, threads: int | None = None):
+        self.ca, self.cb = cells_a, cells_b
+        self.per_line = per_line
+        self.threads = threads or min(2, os.cpu_count() or 1)
+        # both clouds in cell order: the members of a cell are contiguous
+        self.As, self.Bs = A[cells_a.order], B[cells_b.order]
+        self.As_t, self.Bs_t = tuple(self.As.T.copy()), tuple(self.Bs.T.copy())
+        self.sa, self.sb = np.diff(cells_a.start), np.diff(cells_b.start)
+        cell_a = np.repeat(np.arange(self.sa.size), self.sa)
+        cell_b = np.repeat(np.arange(self.sb.size), self.sb)
+        self.da = np.linalg.norm(self.As - cells_a.center[cell_a], axis=1)
+        self.db = np.linalg.norm(self.Bs - cells_b.center[cell_b], axis=1)
+        self.u = self.v = None
+        self.kept = np.empty(0, dtype=np.int64)  # sorted cell-pair keys I * C_b + K ...
+        self.bound = np.empty(0)                 # ... and their lower bounds L_IK
+        self.evaluated = 0  # pairs evaluated exactly by the last scan
+
+    def _near(self, e, f, margin, dL):
+        """Cell pairs (keys) whose lower bound is below ``margin``, and the kept bounds."""
+        ca, cb = self.ca, self.cb
+        ncb = self.sb.size
+        nca = self.sa.size
+        kept_L = None if dL is None else self.bound - dL
+        out = []
+        for lo in range(0, nca, self.CELL_ROWS):
+            hi = min(lo + self.CELL_ROWS, nca)
+            G = cdist(ca.center[lo:hi], cb.center)
+            G -= f[None, :]
+            G -= e[lo:hi, None]
+            if kept_L is not None:
+                s0, s1 = np.searchsorted(self.kept, [lo * ncb, hi * ncb])
+                flat = self.kept[s0:s1] - lo * ncb
+                G.flat[flat] = np.maximum(G.flat[flat], kept_L[s0:s1])
+            out.append(np.flatnonzero(G < margin) + lo * ncb)
+        near = np.concatenate(out)
+        if kept_L is not None:  # kept pairs not evaluated again keep their updated bound
+            rest = ~_in_sorted(self.kept, near)
+            return near, self.kept[rest], kept_L[rest]
+        return near, np.empty(0, dtype=np.int64), np.empty(0)
+
+    def _evaluate(self, keys, u_s, v_s, tol):
+        """Exact reduced costs of every pair in the cell pairs ``keys``.
+
+        Returns each cell pair's minimum and the violating pairs (positions in
+        cell order) with their reduced costs.
+        """
+        ncb = self.sb.size
+        I, K = keys // ncb, keys % ncb
+        na, nb = self.sa[I], self.sb[K]
+        cnt = na * nb
+        ends = np.cumsum(cnt)
+        mins = np.empty(keys.size)
+        vi, vj, vr = [], [], []
+        p0 = 0
+        while p0 < keys.size:  # batches of whole cell pairs, ~BATCH pairs each
+            p1 = max(int(np.searchsorted(ends, ends[p0] - cnt[p0] + self.BATCH, side="right")), p0 + 1)
+            c = cnt[p0:p1]
+            tot = int(c.sum())
+            first = np.concatenate(([0], np.cumsum(c)[:-1]))
+            owner = np.repeat(np.arange(p1 - p0), c)
+            t = np.arange(tot) - first[owner]
+            w = nb[p0:p1][owner]
+            i = self.ca.start[I[p0:p1]][owner] + t // w
+            j = self.cb.start[K[p0:p1]][owner] + t % w
+            r = np.zeros(tot)
+            for ax, bx in zip(self.As_t, self.Bs_t):  # 1-D gathers are ~3x faster than rows
+                d = ax.take(i)
+                d -= bx.take(j)
+                d *= d
+                r += d
+            np.sqrt(r, out=r)
+            r -= u_s[i]
+            r -= v_s[j]
+            mins[p0:p1] = np.minimum.reduceat(r, first)
+            bad = np.flatnonzero(r < -tol)
+            if bad.size:
+                vi.append(i[bad])
+                vj.append(j[bad])
+                vr.append(r[bad])
+            p0 = p1
+        self.evaluated += int(cnt.sum())
+        if not vi:
+            return mins, None
+        return mins, (np.concatenate(vi), np.concatenate(vj), np.concatenate(vr))
+
+    def _evaluate_blocks(self, keys, u_s, v_s, tol):
+        """:meth:`_evaluate` one A-cell at a time with ``cdist`` (faster for dense scans)."""
+        ncb = self.sb.size
+        I = keys // ncb
+        K = keys % ncb
+        bounds = np.flatnonzero(np.concatenate(([True], I[1:] != I[:-1], [True])))
+        groups = list(zip(bounds[:-1], bounds[1:]))
+        ca, cb = self.ca, self.cb
+
+        def work(chunk):
+            vi, vj, vr, mins = [], [], [], []
+            for g0, g1 in chunk:
+                a0, a1 = ca.start[I[g0]], ca.start[I[g0] + 1]
+                ks = K[g0:g1]
+                jb = _ranges(cb.start, ks)
+                R = cdist(self.As[a0:a1], self.Bs[jb])
+                R -= v_s[jb][None, :]
+                R -= u_s[a0:a1, None]
+                offs = np.concatenate(([0], np.cumsum(self.sb[ks])[:-1]))
+                mins.append(np.minimum.reduceat(R.min(axis=0), offs))
+                bi, bj = np.nonzero(R < -tol)
+                if bi.size:
+                    vi.append(bi + a0)
+                    vj.append(jb[bj])
+                    vr.append(R[bi, bj])
+            return vi, vj, np.inf, vr, mins
+
+        step = max(1, len(groups) // (8 * self.threads))
+        chunks = [groups[x:x + step] for x in range(0, len(groups), step)]
+        results, _, vi, vj = _scan_parallel(work, chunks, self.threads)
+        vr = [x for r in results for x in r[3]]
+        mins = np.concatenate([x for r in results for x in r[4]]) if keys.size else np.empty(0)
+        self.evaluated += int((self.sa[I] * self.sb[K]).sum())
+        if not vi:
+            return mins, None
+        return mins, (np.concatenate(vi), np.concatenate(vj), np.concatenate(vr))
+
+    def _pick(self, vi, vj, vr):
+        """Pairs to add: all violators when they are few (``per_line`` per row), else
+        the worst pair of every violating row and of every violating column."""
+        if vi.size > self.per_line * _unique(vi).size:
+            row_best = np.full(self.As.shape[0], np.inf)
+            col_best = np.full(self.Bs.shape[0], np.inf)
+            np.minimum.at(row_best, vi, vr)
+            np.minimum.at(col_best, vj, vr)
+            take = (vr == row_best[vi]) | (vr == col_best[vj])
+            vi, vj = vi[take], vj[take]
+        return self.ca.order[vi], self.cb.order[vj]
+
+    def scan(self, u: np.ndarray, v: np.ndarray, tol: float) -> tuple[float, np.ndarray, np.ndarray]:
+        """Violating pairs (reduced cost ``< -tol``) of the potentials ``u, v``.
+
+        Returns ``worst``, the smallest reduced cost among the pairs evaluated
+        (every other pair is proven ``>= 0``), and the pairs to add (sorted
+        by row, then column).
+        """
+        u_s, v_s = u[self.ca.order], v[self.cb.order]
+        e = np.maximum.reduceat(self.da + u_s, self.ca.start[:-1])
+        f = np.maximum.reduceat(self.db + v_s, self.cb.start[:-1])
+        scale = float(np.abs(u).max()) + float(np.abs(v).max()) + 1.0
+        margin = 1e-12 * scale  # rounding of the bounds; evaluated pairs below it
+        dL = None
+        if self.u is not None:
+            c = float(np.median(u - self.u))  # duals are defined up to u + c, v - c
+            du = np.maximum.reduceat(u_s - c - self.u[self.ca.order], self.ca.start[:-1])
+            dv = np.maximum.reduceat(v_s + c - self.v[self.cb.order], self.cb.start[:-1])
+            ncb = self.sb.size
+            # plus the rounding of the aligned differences
+            dL = du[self.kept // ncb] + dv[self.kept % ncb] + 4e-16 * (scale + abs(c))
+        self.evaluated = 0
+        near, rest, rest_L = self._near(e, f, margin, dL)
+        ncb = self.sb.size
+        pairs = int((self.sa[near // ncb] * self.sb[near % ncb]).sum())
+        rows_hit = max(int(_unique(near // ncb).size), 1)
+        dense = pairs > self.DENSE_PER_CELL * rows_hit  # many pairs per A-cell: cdist blocks
+        evaluate = self._evaluate_blocks if dense else self._evaluate
+        mins, bad = evaluate(near, u_s, v_s, tol)
+        keys = np.concatenate((near, rest))
+        order = np.argsort(keys, kind="stable")
+        self.kept, self.bound = keys[order], np.concatenate((mins, rest_L))[order]
+        self.u, self.v = u.copy(), v.copy()
+        worst = float(mins.min()) if mins.size else np.inf
+        if bad is None:
+            empty = np.empty(0, dtype=np.int64)
+            return worst, empty, empty
+        r, c = self._pick(*bad)
+        m = v.size
+        key = _unique(r * m + c)
+        return worst, key // m, key % m
 
 
 def certify_pruned(A: np.ndarray, B: np.ndarray, u: np.ndarray, v: np.ndarray, tol: float,
                    cells_a: Cells, cells_b: Cells, per_line: int = ADD_PER_LINE,
-                   threads: int | None = None, changed_a: np.ndarray | None = None,
-                   changed_b: np.ndarray | None = None) -> tuple[float, np.ndarray, np.ndarray]:
+                   threads: int | None = None) -> tuple[float, np.ndarray, np.ndarray]:
     """:func:`certify` that skips cell pairs proven fine by the triangle inequality.
 
-    For cells ``I`` of ``A`` and ``K`` of ``B`` (centres ``y, z``, radii
-    ``s, r``), every pair in them has reduced cost at least
-    ``|y - z| - s - r - max_I u - max_K v``; only cell pairs where this bound
-    is below ``-tol`` are evaluated exactly (with ``cdist``). The result is the
-    same proof as the full scan; ``worst`` is the smallest reduced cost among
-    the pairs evaluated (all others are ``>= -tol``).
-
-    With ``changed_a`` and ``changed_b`` ((n,), (m,) bool), only cell pairs
-    holding a changed point of either side are evaluated: an incremental scan
-    after a re-solve that moved few potentials. It is *not* a proof on its
-    own (pairs of unchanged points are taken as they were).
+    One :meth:`Certificate.scan` without kept bounds: the same proof as the
+    full scan (the same violating rows); ``worst`` is the smallest reduced
+    cost among the pairs evaluated (all others are ``>= -tol``).
     """
-    nca = cells_a.start.size - 1
-    incremental = changed_a is not None and changed_b is not None
-    if incremental:
-        ch_a = np.maximum.reduceat(changed_a[cells_a.order], cells_a.start[:-1])
-        ch_b = np.maximum.reduceat(changed_b[cells_b.order], cells_b.start[:-1])
-    umax = np.maximum.reduceat(u[cells_a.order], cells_a.start[:-1])
-    vmax = np.maximum.reduceat(v[cells_b.order], cells_b.start[:-1])
-    threads = threads or min(2, os.cpu_count() or 1)
-    zrad = cells_b.radius + vmax
-    margin = tol + 1e-12 * (float(np.abs(u).max()) + float(np.abs(v).max()) + 1.0)
-
-    def work(lo_hi):
-        lo, hi = lo_hi
-        bound = cdist(cells_a.center[lo:hi], cells_b.center)
-        bound -= zrad[None, :]
-        bound -= (cells_a.radius[lo:hi] + umax[lo:hi])[:, None]
-        vr, vc, worst = [], [], np.inf
-        for I in range(lo, hi):
-            near = bound[I - lo] < margin - tol
-            if incremental and not ch_a[I]:
-                near &= ch_b
-            ks = np.flatnonzero(near)
-            if ks.size == 0:
-                continue
-            ia = cells_a.order[cells_a.start[I]:cells_a.start[I + 1]]
-            jb = _expand(cells_b, ks)
-            R = cdist(A[ia], B[jb])
-            R -= v[jb][None, :]
-            R -= u[ia][:, None]
-            worst = min(worst, float(R.min()))
-            bad_r, bad_c = np.nonzero(R < -tol)
-            if bad_r.size == 0:
-                continue
-            if bad_r.size > per_line * ia.size:  # many: each row's and column's worst
-                rr = np.flatnonzero((R < -tol).any(axis=1))
-                vr.append(ia[rr])
-                vc.append(jb[R[rr].argmin(axis=1)])
-                cc = np.flatnonzero((R < -tol).any(axis=0))
-                vr.append(ia[R[:, cc].argmin(axis=0)])
-                vc.append(jb[cc])
-            else:
-                vr.append(ia[bad_r])
-                vc.append(jb[bad_c])
-        return vr, vc, worst
-
-    step = 64
-    chunks = [(lo, min(lo + step, nca)) for lo in range(0, nca, step)]
-    _, worst, rows, cols = _scan_parallel(work, chunks, threads)
-    if rows:
-        key = _unique(np.concatenate(rows) * B.shape[0] + np.concatenate(cols))
-        return worst, key // B.shape[0], key % B.shape[0]
-    empty = np.empty(0, dtype=np.int64)
-    return worst, empty, empty
+    return Certificate(A, B, cells_a, cells_b, per_line, threads).scan(u, v, tol)
 
 
 def _network_simplex(a, b, rows, cols, cost, u0, v0):
@@ -546,7 +703,7 @@ def solve_sparse(A: np.ndarray, B: np.ndarray, a: np.ndarray, b: np.ndarray,
         *guide, _, _ = _coarse_solution(A, B, a_units, b_units, k, coarse, factor, k_guide)
     rows, cols = candidate_edges(A, B, a_units, b_units, k, warm_support, guide, k_guide)
     cost = _pair_cost(A, B, rows, cols)
-    cells_a, cells_b = make_cells(A), make_cells(B)
+    cert = Certificate(A, B, make_cells(A), make_cells(B))
     log.append({"setup_s": time.perf_counter() - _t, "edges": int(rows.size)})
     worst = -np.inf
     empty = np.empty(0, dtype=np.int64)
@@ -555,8 +712,6 @@ def solve_sparse(A: np.ndarray, B: np.ndarray, a: np.ndarray, b: np.ndarray,
     gap = np.inf
     rnd = 0
     tol = None
-    full = True  # the first scan and the closing one are over all pairs
-    u_prev = v_prev = None
     for rnd in range(1, max_rounds + 1):
         _t0 = time.perf_counter()
         fs, ft, fv, u, v, code = _network_simplex(a, b, rows, cols, cost, u0, v0)
@@ -565,37 +720,20 @@ def solve_sparse(A: np.ndarray, B: np.ndarray, a: np.ndarray, b: np.ndarray,
             break
         scale = extent + float(np.abs(u).max()) + float(np.abs(v).max())
         tol = REL_TOL * scale if tol is None else tol
-        changed = {}
-        if not full:
-            # potentials are defined up to u + c, v - c: align, then rescan only
-            # the pairs whose reduced cost moved
-            c = float(np.median(u - u_prev))
-            atol = 1e-13 * scale
-            changed = dict(changed_a=np.abs(u - c - u_prev) > atol,
-                           changed_b=np.abs(v + c - v_prev) > atol)
-        worst, add_r, add_c = certify_pruned(A, B, u, v, tol, cells_a, cells_b, **changed)
+        # every scan is a proof over all pairs (kept cell-pair bounds make the
+        # scans after the first cheap)
+        worst, add_r, add_c = cert.scan(u, v, tol)
         keys = rows * m + cols
         new = ~_in_sorted(add_r * m + add_c, keys)
         add_r, add_c = add_r[new], add_c[new]
         log.append({"edges": int(rows.size), "added": int(add_r.size), "worst": worst,
-                    "full_scan": full, "solve_s": _t1 - _t0, "scan_s": time.perf_counter() - _t1,
-                    **({"changed": int(changed["changed_a"].sum() + changed["changed_b"].sum())}
-                       if changed else {})})
+                    "evaluated": cert.evaluated, "solve_s": _t1 - _t0,
+                    "scan_s": time.perf_counter() - _t1})
         if add_r.size == 0:
-            if not full:  # nothing left locally: prove it over all pairs
-                full = True
-                _t1 = time.perf_counter()
-                worst, add_r, add_c = certify_pruned(A, B, u, v, tol, cells_a, cells_b)
-                new = ~_in_sorted(add_r * m + add_c, keys)
-                add_r, add_c = add_r[new], add_c[new]
-                log.append({"edges": int(rows.size), "added": int(add_r.size), "worst": worst,
-                            "full_scan": True, "scan_s": time.perf_counter() - _t1})
-            if add_r.size == 0:
-                eps = max(-worst, 0.0)
-                certified = eps <= ROUND_REL * scale
-                gap = duality_gap_bound(a, b, fs, ft, fv, _pair_cost(A, B, fs, ft), u, v, eps)
-                break
-        full = False
+            eps = max(-worst, 0.0)
+            certified = eps <= ROUND_REL * scale
+            gap = duality_gap_bound(a, b, fs, ft, fv, _pair_cost(A, B, fs, ft), u, v, eps)
+            break
         key = _unique(np.concatenate((keys, add_r * m + add_c)))
         new_rows, new_cols = key // m, key % m
         known = _in_sorted(key, keys)  # reuse the costs of edges already in the graph
@@ -604,7 +742,7 @@ def solve_sparse(A: np.ndarray, B: np.ndarray, a: np.ndarray, b: np.ndarray,
         new_cost[known] = cost[pos]
         new_cost[~known] = _pair_cost(A, B, new_rows[~known], new_cols[~known])
         rows, cols, cost = new_rows, new_cols, new_cost
-        u0, v0 = u_prev, v_prev = u, v
+        u0, v0 = u, v
     keep = fv > 0
     fs, ft, fv = fs[keep], ft[keep], fv[keep]
     order = np.lexsort((ft, fs))

@@ -159,10 +159,10 @@ def test_uncertified_sparse_falls_back_to_dense(monkeypatch):
     rng = np.random.default_rng(9)
     A, B = sphere(400, rng), ellipsoid(350, rng)
 
-    def never(A, B, u, v, tol, *args, **kw):
+    def never(self, u, v, tol):
         return -1.0, np.array([0]), np.array([0])
 
-    monkeypatch.setattr(_sparse_mcf, "certify_pruned", never)
+    monkeypatch.setattr(_sparse_mcf.Certificate, "scan", never)
     with pytest.warns(TransportWarning, match="could not certify"):
         plan = transport_plan(A, B, method="sparse")
     assert plan.method == "dense-fallback" and plan.certified
@@ -173,8 +173,8 @@ def test_uncertified_sparse_falls_back_to_dense(monkeypatch):
 def test_fallback_that_cannot_fit_raises(monkeypatch):
     rng = np.random.default_rng(10)
     A, B = sphere(200, rng), ellipsoid(200, rng)
-    monkeypatch.setattr(_sparse_mcf, "certify_pruned",
-                        lambda A, B, u, v, tol, *a, **kw: (-1.0, np.array([0]), np.array([0])))
+    monkeypatch.setattr(_sparse_mcf.Certificate, "scan",
+                        lambda self, u, v, tol: (-1.0, np.array([0]), np.array([0])))
     monkeypatch.setattr(transport, "_available_memory", lambda: 1000)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", TransportWarning)
@@ -284,10 +284,11 @@ def test_sparse_reports_a_small_proven_gap():
 
 
 def _with_rounding_violation(real, amount):
-    """certify_pruned that also reports a plan edge (in the graph) as violating by ``amount``."""
-    def fake(A, B, u, v, tol, *args, **kw):
-        worst, r, c = real(A, B, u, v, tol, *args, **kw)
+    """Certificate.scan that also reports a plan edge (in the graph) as violating by ``amount``."""
+    def fake(self, u, v, tol):
+        worst, r, c = real(self, u, v, tol)
         # pair (i, j) = argmin_j of row 0: it is in the graph (a nearest neighbour)
+        A, B = self.As[np.argsort(self.ca.order)], self.Bs[np.argsort(self.cb.order)]
         j = int(np.argmin(np.linalg.norm(B - A[0], axis=1)))
         return min(worst, -amount), np.append(r, 0), np.append(c, j)
     return fake
@@ -302,8 +303,8 @@ def test_rounding_on_graph_edges_does_not_stall(monkeypatch):
     rng = np.random.default_rng(22)
     A, B = sphere(900, rng), ellipsoid(800, rng)
     ref = transport_plan(A, B, method="dense")
-    monkeypatch.setattr(_sparse_mcf, "certify_pruned",
-                        _with_rounding_violation(_sparse_mcf.certify_pruned, 2.2e-10))
+    monkeypatch.setattr(_sparse_mcf.Certificate, "scan",
+                        _with_rounding_violation(_sparse_mcf.Certificate.scan, 2.2e-10))
     with warnings.catch_warnings():
         warnings.simplefilter("error", TransportWarning)
         plan = transport_plan(A, B, method="sparse")
@@ -316,8 +317,8 @@ def test_rounding_on_graph_edges_does_not_stall(monkeypatch):
 def test_large_violation_on_graph_edge_is_not_rounding(monkeypatch):
     rng = np.random.default_rng(23)
     A, B = sphere(500, rng), ellipsoid(450, rng)
-    monkeypatch.setattr(_sparse_mcf, "certify_pruned",
-                        _with_rounding_violation(_sparse_mcf.certify_pruned, 1e-3))
+    monkeypatch.setattr(_sparse_mcf.Certificate, "scan",
+                        _with_rounding_violation(_sparse_mcf.Certificate.scan, 1e-3))
     with pytest.warns(TransportWarning, match="could not certify"):
         plan = transport_plan(A, B, method="sparse")
     assert plan.method == "dense-fallback"
@@ -344,27 +345,41 @@ def test_multiscale_levels_give_the_dense_optimum(monkeypatch):
     check_plan(sparse, A, B, *uniform(2400, 2200))
 
 
-def test_incremental_scan_only_skips_unchanged_pairs():
-    """With nothing changed nothing is evaluated; with everything changed it is the full scan."""
+@pytest.mark.parametrize("dense_per_cell", [0, 10**9])  # cdist blocks / gathered batches
+def test_incremental_scans_are_each_a_full_proof(monkeypatch, dense_per_cell):
+    """Kept cell-pair bounds under moving potentials lose no violation, up or down.
+
+    Each scan of one Certificate, after potentials that moved (by a constant
+    too, which the duals are defined up to), must find the same violating
+    rows and columns as a brute-force scan of the whole matrix, and its
+    worst value must be the true minimum whenever that is negative.
+    """
+    monkeypatch.setattr(_sparse_mcf.Certificate, "DENSE_PER_CELL", dense_per_cell)
+    monkeypatch.setattr(_sparse_mcf.Certificate, "BATCH", 5000)  # several batches
     rng = np.random.default_rng(25)
     A, B = sphere(600, rng), ellipsoid(500, rng)
     plan = transport_plan(A, B, method="dense")
-    u = plan.u + 0.05 * rng.normal(size=600)
-    ca, cb = _sparse_mcf.make_cells(A), _sparse_mcf.make_cells(B)
-    full = _sparse_mcf.certify_pruned(A, B, u, plan.v, 1e-9, ca, cb)
-    assert full[1].size > 0
-    none = _sparse_mcf.certify_pruned(A, B, u, plan.v, 1e-9, ca, cb,
-                                      changed_a=np.zeros(600, bool), changed_b=np.zeros(500, bool))
-    assert none[1].size == 0
-    every = _sparse_mcf.certify_pruned(A, B, u, plan.v, 1e-9, ca, cb,
-                                       changed_a=np.ones(600, bool), changed_b=np.ones(500, bool))
-    assert np.array_equal(every[1], full[1]) and np.array_equal(every[2], full[2])
-    rows_only = np.zeros(600, bool)
-    rows_only[:100] = True
-    part = _sparse_mcf.certify_pruned(A, B, u, plan.v, 1e-9, ca, cb,
-                                      changed_a=rows_only, changed_b=np.zeros(500, bool))
-    R = cdist(A[:100], B) - u[:100, None] - plan.v[None, :]
-    assert set(np.flatnonzero(R.min(axis=1) < -1e-9)) <= set(part[1].tolist())
+    D = cdist(A, B)
+    cert = _sparse_mcf.Certificate(A, B, _sparse_mcf.make_cells(A), _sparse_mcf.make_cells(B))
+    u, v = plan.u.copy(), plan.v.copy()
+    evaluated = []
+    for step in range(8):
+        worst, rows, cols = cert.scan(u, v, 1e-9)
+        evaluated.append(cert.evaluated)
+        R = D - u[:, None] - v[None, :]
+        assert set(rows.tolist()) == set(np.flatnonzero(R.min(axis=1) < -1e-9).tolist()), step
+        assert set(cols.tolist()) == set(np.flatnonzero(R.min(axis=0) < -1e-9).tolist()), step
+        assert np.all(R[rows, cols] < -1e-9)
+        if R.min() < -1e-9:
+            assert worst == pytest.approx(R.min(), abs=1e-12)
+        # move: a few potentials up (violations), some down, and a constant
+        c = rng.normal() * (step % 3 != 2)
+        du = np.zeros(600)
+        pick = rng.choice(600, size=5, replace=False)
+        du[pick] = rng.uniform(0, 0.02, size=5)
+        du -= 0.001 * rng.random(600) * (step % 2)
+        u, v = u + du + c, v - c
+    assert evaluated[0] == 0 or min(evaluated[1:]) < evaluated[0]  # the kept bounds prune
 
 
 def test_warm_start_from_a_window_with_another_target():

@@ -3,12 +3,17 @@
 Runs, each in a fresh process (so peak memory is the run's own):
 
 - the paper's size: 128x128x256, 32 levels, 4096 dense points (the cost to
-  beat: a straightforward pipeline took 412 s here, 92 % in dense exact OT);
+  beat: a straightforward pipeline took 412 s here, 92 % in dense exact OT),
+  on the synthetic smooth field and on the built-in Rayleigh-Taylor-like
+  data set (the paper's Fig. 4c volume, at its size);
 - 256^3 and 512^3 at 32 levels;
 - growth: volume size (64^3 .. 256^3), level count (8 .. 32), dense point
   count (1024 .. 8192), each fitted as ``time ~ x^k``.
 
-``--quick`` runs small sizes only. No cache is used (cold runs).
+``--quick`` runs small sizes only. No cache is used (cold runs). epsilon is
+2 cells: above the ~1.4-cell resolution of 4096 dense points (below it every
+deviation is sampling noise and nothing can be dropped), so the refinement
+grows real windows.
 """
 
 from __future__ import annotations
@@ -17,27 +22,39 @@ import argparse
 
 from _common import fit_exponent, run_isolated, write_results
 
+#: Hausdorff tolerance of every run (cells).
+EPSILON = 2.0
+
 CHILD = r"""
 import inspect, json, sys, time
 sys.path.insert(0, {bench!r})
 from _common import smooth_field
-import pcsel
-shape, levels, dense = {shape!r}, {levels!r}, {dense!r}
-vol = smooth_field(tuple(shape))
+import pcsel, pcsel.datasets
+EPSILON = {epsilon!r}
+shape, levels, dense, data = {shape!r}, {levels!r}, {dense!r}, {data!r}
+if data == "smooth":
+    vol = smooth_field(tuple(shape))
+else:
+    vol = pcsel.datasets.load(data)
+    shape = list(vol.shape)
 stages = {{}}
 t0 = time.perf_counter()
 def progress(stage, done, total):
     now = time.perf_counter() - t0
     s = stages.setdefault(stage, [now, now])
     s[1] = now
-kw = dict(epsilon=1.5, levels=levels, dense_points=dense, progress=progress)
+kw = dict(epsilon=EPSILON, levels=levels, dense_points=dense, progress=progress)
 if "cache" in inspect.signature(pcsel.select).parameters:
     kw["cache"] = None
 t = time.perf_counter()
 sel = pcsel.select(vol, **kw)
 wall = time.perf_counter() - t
-print(json.dumps(dict(shape=list(shape), levels=levels, dense_points=dense, wall_s=round(wall, 2),
-                      stages={{k: round(v[1] - v[0], 2) for k, v in stages.items()}},
+spans = {{k: round(v[1] - v[0], 2) for k, v in stages.items()}}
+if stages:  # before the first progress report (input) and after the last (baselines, result)
+    spans["input"] = round(min(v[0] for v in stages.values()) - (t - t0), 2)
+    spans["baselines+result"] = round(wall + (t - t0) - max(v[1] for v in stages.values()), 2)
+print(json.dumps(dict(data=data, shape=list(shape), levels=levels, dense_points=dense, wall_s=round(wall, 2),
+                      stages=spans,
                       components=len(sel.components), paths=len(sel.paths),
                       representatives=len(sel.representatives))))
 """
@@ -49,14 +66,14 @@ print(json.dumps(dict(shape=list(shape), levels=levels, dense_points=dense, wall
 GUARD_GIB = 12
 
 
-def run(shape, levels=32, dense=4096) -> dict:
+def run(shape, levels=32, dense=4096, data="smooth") -> dict:
     import os
     bench = os.path.dirname(os.path.abspath(__file__))
     try:
-        r = run_isolated(CHILD.format(bench=bench, shape=list(shape), levels=levels, dense=dense),
-                         guard_gib=GUARD_GIB)
+        r = run_isolated(CHILD.format(bench=bench, shape=list(shape), levels=levels, dense=dense,
+                                      data=data, epsilon=EPSILON), guard_gib=GUARD_GIB)
     except RuntimeError as exc:
-        r = dict(shape=list(shape), levels=levels, dense_points=dense, wall_s=float("nan"), stages={},
+        r = dict(data=data, shape=list(shape), levels=levels, dense_points=dense, wall_s=float("nan"), stages={},
                  components=0, paths=0, representatives=0, peak_rss_mib=float("nan"), error=str(exc)[:300])
     print(r, flush=True)
     return r
@@ -77,6 +94,8 @@ def main() -> None:
         main_shapes = [(256, 128, 128), (256, 256, 256), (512, 512, 512)]
         base = (128, 128, 128)
     main_rows = [run(s) for s in main_shapes]
+    if not args.quick:  # the paper's Rayleigh-Taylor volume at its size
+        main_rows.insert(1, run((128, 128, 256), data="rayleigh-taylor"))
     if args.main_only:
         sizes, level_counts, dense_counts = [], [], []
     size_rows = [run(s, levels=16) for s in sizes]
@@ -95,11 +114,12 @@ def main() -> None:
         "time_vs_levels": fit(level_counts, [r["wall_s"] for r in level_rows]),
         "time_vs_dense_points": fit(dense_counts, [r["wall_s"] for r in dense_rows]),
     }
-    lines = ["| volume (z,y,x) | levels | dense pts | wall s | stages s | peak MiB | comps | reps |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines = [f"epsilon {EPSILON} cells, cold, no cache, default jobs.", "",
+             "| data | volume | levels | dense pts | wall s | stages s | peak MiB | comps | reps |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in main_rows + size_rows + level_rows + dense_rows:
         st = ", ".join(f"{k} {v}" for k, v in r["stages"].items()) or f"FAILED: {r.get('error', '')}"
-        lines.append(f"| {'x'.join(map(str, r['shape']))} | {r['levels']} | {r['dense_points']} | {r['wall_s']} | "
+        lines.append(f"| {r.get('data', 'smooth')} | {'x'.join(map(str, r['shape']))} | {r['levels']} | {r['dense_points']} | {r['wall_s']} | "
                      f"{st} | {r['peak_rss_mib']} | {r['components']} | {r['representatives']} |")
     lines.append("")
     lines.append("Growth exponents (y ~ x^k): " + ", ".join(f"{k} {v:.2f}" for k, v in growth.items()))

@@ -45,15 +45,13 @@ __all__ = ["TransportPlan", "TransportWarning", "transport_plan", "mcf_distance"
 NUM_ITER_MAX = 10**9
 
 #: ``method="auto"`` uses the dense solver up to this many pairs ``n * m``
-#: (measured crossover on 2 cores: dense is faster below ~2k x 2k points,
-#: see benchmarks/README.md) and the certified sparse solver above.
-AUTO_DENSE_MAX_PAIRS = 2_000 * 2_000
-#: ...and also up to this many pairs when the clouds' sizes differ by at least
-#: :data:`AUTO_SIZE_RATIO`: the sparse solver's candidate graph predicts
-#: one-to-many plans poorly (measured on the demo's 1469 x 4096 windows:
-#: dense 1.3 s, sparse 4.3 s; on 3900 x 4096: dense 2.5 s, sparse 0.8 s).
-AUTO_DENSE_UNEQUAL_MAX_PAIRS = 6_000 * 6_000
-AUTO_SIZE_RATIO = 1.5
+#: and the certified sparse solver above. Measured on 2 cores (process CPU
+#: time, sphere vs ellipsoid): 1000 x 1000 dense 0.15 s, sparse 0.30 s;
+#: 1200 x 1200 dense 0.24 s, sparse 0.15 s; 2000 x 2000 dense 0.70 s, sparse
+#: 0.24 s; clouds of unequal sizes alike (1469 x 4096: dense 1.32 s, sparse
+#: 0.55 s), so the size ratio no longer matters (the sparse solver's early
+#: scans used to make one-to-many plans 3x slower than dense).
+AUTO_DENSE_MAX_PAIRS = 1_000 * 1_000
 #: Bytes the dense solver needs per pair (cost matrix, plan, simplex arcs);
 #: measured 3.3 GB peak at 10k x 10k.
 DENSE_BYTES_PER_PAIR = 40
@@ -63,7 +61,7 @@ MAX_ROUNDS = 12
 #: sparse solver's first candidate graph.
 SPARSE_K = 1
 #: Points per cloud of the coarsest (dense) problem of the multiscale guide.
-SPARSE_COARSE = 1000
+SPARSE_COARSE = 500
 #: Size ratio between consecutive levels of the multiscale guide.
 SPARSE_FACTOR = 4
 
@@ -266,9 +264,8 @@ def transport_plan(A, B, *, measure: str = "uniform", seed: int = 0,
         potentials (``O((n + m) k)`` memory); if the certificate is not
         reached it falls back to the dense solver with a
         :class:`TransportWarning` (``method="dense-fallback"`` on the result).
-        ``"auto"`` uses dense up to ``AUTO_DENSE_MAX_PAIRS`` pairs (or
-        ``AUTO_DENSE_UNEQUAL_MAX_PAIRS`` when the sizes differ by 1.5x), where it
-        is faster, and sparse above.
+        ``"auto"`` uses dense up to ``AUTO_DENSE_MAX_PAIRS`` pairs (about
+        1000 x 1000 points), where it is faster, and sparse above.
     warm_start : TransportPlan, optional
         A plan of a similar problem with the same sizes ``n, m`` (e.g. the
         previous step of a refinement, sharing one cloud). Its potentials
@@ -314,8 +311,7 @@ def transport_plan(A, B, *, measure: str = "uniform", seed: int = 0,
         total = max(n, m)
         a, b = a_units / total, b_units / total
     if method == "auto":
-        unequal = max(n, m) >= AUTO_SIZE_RATIO * min(n, m) and n * m <= AUTO_DENSE_UNEQUAL_MAX_PAIRS
-        dense = n * m <= AUTO_DENSE_MAX_PAIRS or unequal or not _sparse_mcf.available()
+        dense = n * m <= AUTO_DENSE_MAX_PAIRS or not _sparse_mcf.available()
         method = "dense" if dense else "sparse"
     if method == "sparse" and not _sparse_mcf.available():
         raise SolverError("method='sparse' needs POT >= 0.9.6 (sparse network simplex): "

@@ -332,7 +332,6 @@ def test_solver_fallback_during_a_run_is_reported_in_the_results(monkeypatch):
 
     monkeypatch.setattr(_sparse_mcf, "solve_sparse", uncertified)
     monkeypatch.setattr(transport, "AUTO_DENSE_MAX_PAIRS", 0)  # every plan goes to the sparse solver
-    monkeypatch.setattr(transport, "AUTO_DENSE_UNEQUAL_MAX_PAIRS", 0)
     with pytest.warns(transport.TransportWarning):
         sel = pcsel.select(sphere_field(16), isovalues=[3, 4, 5, 6], epsilon=3, **FAST)
     note = [n for n in sel.notes if "dense-fallback" in n]

@@ -248,11 +248,11 @@ def test_auto_picks_dense_small_and_sparse_large(monkeypatch):
     monkeypatch.setattr(transport, "AUTO_DENSE_MAX_PAIRS", 100)
     plan = transport_plan(A, B)
     assert plan.method == "sparse" and plan.certified
-    # clouds whose sizes differ by 1.5x or more stay dense while they fit
+    # clouds of unequal sizes follow the same rule
     C = ellipsoid(450, rng)
-    assert transport_plan(A, C).method == "dense"
-    monkeypatch.setattr(transport, "AUTO_DENSE_UNEQUAL_MAX_PAIRS", 100)
     assert transport_plan(A, C).method == "sparse"
+    monkeypatch.setattr(transport, "AUTO_DENSE_MAX_PAIRS", 300 * 450)
+    assert transport_plan(A, C).method == "dense"
 
 
 def test_bad_parameters():

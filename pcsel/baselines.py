@@ -12,24 +12,33 @@ selection (``method="contour-tree"`` / ``"similarity-map"``).
     deaths, merges and splits -- found from how the regions the components
     bound are nested between consecutive levels (see the function's Notes).
     On the Distorted Sphere that is only the first and the last sphere (the
-    paper's Fig. 3a).
+    paper's Fig. 3a). For an isovalue sweep it labels the volume once, not
+    every level: the voxels between the same two consecutive isovalues form
+    pieces, and every level's regions are unions of pieces grown level by
+    level (~1 s for 32 levels of 256x128x128; ~0.8 GB beyond the volume at
+    512^3, an int32 label per voxel); a time series labels level by level.
 
 ``similarity-map`` (:func:`similarity_map`, :func:`similarity_representatives`)
     Bruckner & Moeller (2010), *Isosurface Similarity Maps*: the distance
     field of every whole isosurface, the normalized mutual information of
     every pair of them, and their representative-isovalue selection. It
-    selects whole levels (every component of a selected level).
+    selects whole levels (every component of a selected level). The distance
+    fields are on the volume's grid strided down to at most
+    :data:`MAX_FIELD_VOXELS` (40^3) voxels, where Bruckner & Moeller use the
+    full grid: ~0.2 s for 32 levels at any volume size.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from scipy import ndimage
+from scipy import ndimage, sparse
+from scipy.sparse import csgraph
 
 from .components import Component
 from .errors import ParameterError, check_int
@@ -77,52 +86,349 @@ class ContourTree:
     representatives: list
 
 
-def _regions(volume: Volume, isovalue: float) -> tuple[np.ndarray, np.ndarray]:
+#: Voxels per block of the sweep's labelling (bounds its temporaries) and per slab of its scans (that
+#: stay in the cache).
+_BLOCK_VOXELS = 1 << 22
+_SCAN_VOXELS = 1 << 18
+
+#: The 13 neighbours of a voxel that come after it in the array's order (26-neighbourhood, one of each
+#: opposite pair); the first three are the face neighbours (6-neighbourhood).
+_HALF_NEIGHBOURS = ((1, 0, 0), (0, 1, 0), (0, 0, 1)) + tuple(
+    o for o in [(1, dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1)] + [(0, 1, -1), (0, 1, 1)]
+    if sum(map(abs, o)) > 1)
+
+
+def _vertex_voxels(volume: Volume, isovalue: float, comps: Sequence[Component]):
+    """Flat indices of the voxels on the upper and the lower side of every vertex, and its component.
+
+    A vertex lies on a grid edge: its lower-index voxel is on the upper side if ``f > v`` there,
+    else the other one is, and the remaining voxel is on the lower side (for a vertex on a voxel,
+    that voxel is both).
+    """
     data = np.asarray(volume.data)
-    finite = np.isfinite(data)
-    upper = finite & (data > isovalue)
-    lower = finite & ~upper
-    lab_u, _ = ndimage.label(upper, structure=_UPPER)
-    lab_l, _ = ndimage.label(lower, structure=_LOWER)
-    return lab_u, lab_l
-
-
-def _vertex_index(volume: Volume, vertices: np.ndarray) -> np.ndarray:
-    """Continuous array index of world-space vertices, (V, 3)."""
-    v = vertices[:, ::-1] if volume.axes == "zyx" else vertices
-    return (v - np.asarray(volume.origin)) / np.asarray(volume.spacing)
-
-
-def _component_sides(volume: Volume, isovalue: float, comp: Component, lab_u: np.ndarray,
-                     lab_l: np.ndarray) -> tuple[int, int]:
-    """(upper region, lower region) a component separates: majority over its vertices."""
-    idx = _vertex_index(volume, comp.vertices)
-    shape = np.asarray(volume.data.shape) - 1
-    lo = np.clip(np.floor(idx + 1e-9).astype(np.int64), 0, shape)
-    hi = np.clip(np.ceil(idx - 1e-9).astype(np.int64), 0, shape)
-    data = np.asarray(volume.data)
-    f_lo = data[lo[:, 0], lo[:, 1], lo[:, 2]]
+    verts = np.concatenate([c.vertices for c in comps]) if comps else np.zeros((0, 3))
+    v = verts[:, ::-1] if volume.axes == "zyx" else verts
+    origin, spacing = np.asarray(volume.origin, float), np.asarray(volume.spacing, float)
+    idx = v - origin if origin.any() else v  # continuous array index
+    if (spacing != 1).any():
+        idx = idx / spacing
+    lo_f = np.ravel_multi_index(np.floor(idx + 1e-9).astype(np.intp).T, data.shape, mode="clip")
+    hi_f = np.ravel_multi_index(np.ceil(idx - 1e-9).astype(np.intp).T, data.shape, mode="clip")
+    f_lo = data.reshape(-1)[lo_f] if data.flags.c_contiguous else data[np.unravel_index(lo_f, data.shape)]
     up_is_lo = f_lo > isovalue
-    up = np.where(up_is_lo[:, None], lo, hi)
-    dn = np.where(up_is_lo[:, None], hi, lo)
-    u = lab_u[up[:, 0], up[:, 1], up[:, 2]]
-    l = lab_l[dn[:, 0], dn[:, 1], dn[:, 2]]
-    return _majority(u), _majority(l)
+    rows = np.repeat(np.arange(len(comps), dtype=np.int32), [len(c.vertices) for c in comps])
+    return np.where(up_is_lo, lo_f, hi_f), np.where(up_is_lo, hi_f, lo_f), rows
 
 
-def _majority(labels: np.ndarray) -> int:
-    labels = labels[labels > 0]
+def _majority_rows(rows: np.ndarray, labels: np.ndarray, n_rows: int) -> np.ndarray:
+    """Per row, its most frequent label > 0 (the smallest of equally frequent ones), 0 if it has none.
+
+    ``labels`` are >= 0 (0: no region), ``rows`` in ``0 .. n_rows - 1``.
+    """
+    out = np.zeros(n_rows, np.int64)
     if labels.size == 0:
-        return 0
-    return int(np.bincount(labels).argmax())
+        return out
+    mark = np.zeros(int(labels.max()) + 1, bool)
+    mark[labels] = True
+    mark[0] = True
+    used = np.flatnonzero(mark)  # ascending: the dense index keeps the labels' order (ties: the smallest)
+    code = rows.astype(np.int64) * used.size + (np.cumsum(mark) - 1)[labels]
+    if n_rows * used.size <= 1 << 24:
+        counts = np.bincount(code, minlength=n_rows * used.size).reshape(n_rows, used.size)
+        counts[:, 0] = 0
+        best = counts.argmax(axis=1)
+        return np.where(counts[np.arange(n_rows), best] > 0, used[best], 0)
+    code, counts = np.unique(code[code % used.size > 0], return_counts=True)
+    row = code // used.size
+    order = np.lexsort((code, -counts, row))  # in each row: most frequent first, then the smallest label
+    first = order[np.r_[True, row[order][1:] != row[order][:-1]]] if order.size else order
+    out[row[first]] = used[code[first] % used.size]
+    return out
 
 
-def _overlaps(a: np.ndarray, b: np.ndarray) -> set:
-    both = (a > 0) & (b > 0)
-    if not both.any():
+def _shifted(arr: np.ndarray, offset, sub) -> np.ndarray:
+    """``arr`` at ``p + sub`` for every voxel ``p`` whose neighbour ``p + offset`` is in ``arr``."""
+    return arr[tuple(slice(None) if d == 0 else slice(1, None) if (d > 0) == (s != 0) else slice(0, n - 1)
+                     for d, s, n in zip(offset, sub, arr.shape))]
+
+
+def _pieces(data: np.ndarray, isovalues: Sequence[float]):
+    """The finite voxels of an isovalue sweep split into pieces, and the pieces' adjacency.
+
+    A piece is a 6-connected set of voxels lying between the same two consecutive isovalues
+    (labelled block by block, so one that a block boundary cuts is several pieces, joined by an
+    edge). Pieces are numbered 1, 2, ... in the order of their first voxel (0: non-finite voxels).
+
+    Returns
+    -------
+    pieces : int32 ndarray, the volume's shape
+    band : (P + 1,) ndarray
+        ``1 +`` the number of isovalues below each piece's values (0 for 0): the piece is in
+        ``{f > v_i}`` when ``band > i + 1``, in ``{f <= v_i}`` when ``1 <= band <= i + 1``.
+    face : (2, E) int32 ndarray
+        Pieces that touch across a voxel face (6-neighbours).
+    diagonal : (2, D) int32 ndarray
+        Pieces that touch across a voxel edge or corner where every voxel of the 2x2(x2) block
+        between the two voxels lies in a lower band than both: elsewhere one of those voxels is on
+        the upper side whenever both are, and joins them through faces (or such an edge), so only
+        these edges add to the 26-connectivity of the upper sides.
+    """
+    from skimage.measure import label
+
+    isovalues = [float(v) for v in isovalues]  # compared as the reference does: Python floats
+    shape = data.shape
+    plane = max(1, shape[1] * shape[2])
+    dt = np.min_scalar_type(len(isovalues) + 1)
+    pieces = np.empty(shape, np.int32)
+    bvol = np.empty(shape, dt)
+    step, sub = max(1, _BLOCK_VOXELS // plane), max(1, _SCAN_VOXELS // plane)
+    bands, n_pieces = [np.zeros(1, dt)], 0
+    face, diagonal = [], []
+    for z0 in range(0, shape[0], step):
+        z1 = min(shape[0], z0 + step)
+        for s0 in range(z0, z1, sub):  # slabs that stay in the cache
+            d, b = data[s0:min(z1, s0 + sub)], bvol[s0:min(z1, s0 + sub)]
+            b.fill(1)
+            above = np.empty(d.shape, bool)
+            for v in isovalues:
+                b += np.greater(d, v, out=above)
+            if data.dtype.kind in "fc":
+                b *= np.isfinite(d, out=above)
+        b = bvol[z0:z1]
+        lab, n = label(b, background=0, connectivity=1, return_num=True)
+        lab = lab.astype(np.int32)
+        local = np.zeros(n + 1, dt)
+        local[lab.ravel()] = b.ravel()
+        bands.append(local[1:])
+        np.add(lab, n_pieces, out=lab, where=lab > 0)
+        pieces[z0:z1] = lab
+        n_pieces += n
+        del lab
+        for s0 in range(z0, z1, sub):
+            _scan_edges(pieces, bvol, s0, min(z1, s0 + sub), face, diagonal)
+        face, diagonal = [_unique_codes(face)], [_unique_codes(diagonal)]
+    return pieces, np.concatenate(bands), _decode_pairs(face[0]), _decode_pairs(diagonal[0])
+
+
+def _scan_edges(pieces: np.ndarray, bvol: np.ndarray, z0: int, z1: int, face: list, diagonal: list) -> None:
+    """Append the edges (:func:`_pieces`) from the voxels of slices ``z0:z1`` to their later neighbours.
+
+    Neighbours along axis 0 pair slice ``z0 - 1`` with ``z0`` too, so consecutive calls cover all.
+    """
+    for o in _HALF_NEIGHBOURS:
+        w = slice(max(0, z0 - 1), z1) if o[0] else slice(z0, z1)
+        p, q = pieces[w], bvol[w]
+        pa, pb = _shifted(p, o, (0, 0, 0)), _shifted(p, o, o)
+        if sum(map(abs, o)) == 1:
+            m = pa != pb
+        else:
+            low = np.minimum(_shifted(q, o, (0, 0, 0)), _shifted(q, o, o))
+            high = None
+            for between in itertools.product(*[(0, c) if c else (0,) for c in o]):
+                if any(between) and between != o:  # the voxels of the 2x2(x2) block between p and p + o
+                    x = _shifted(q, o, between)
+                    high = x.copy() if high is None else np.maximum(high, x, out=high)
+            m = low > high
+        a, c = pa[m], pb[m]
+        keep = (a != c) & (a > 0) & (c > 0)
+        (face if sum(map(abs, o)) == 1 else diagonal).append(_pair_codes(a[keep], c[keep]))
+
+
+def _pair_codes(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Unordered pairs of int32 numbers as one int64 each."""
+    return np.minimum(a, b).astype(np.int64) << 32 | np.maximum(a, b)
+
+
+def _unique_codes(codes: list) -> np.ndarray:
+    """The distinct codes of a list of code arrays, sorted (sort and compare: no hash tables)."""
+    c = np.concatenate(codes) if codes else np.zeros(0, np.int64)
+    c.sort()
+    return c[np.r_[True, c[1:] != c[:-1]]] if c.size else c
+
+
+def _decode_pairs(codes: np.ndarray) -> np.ndarray:
+    """(2, E) int32 pairs of :func:`_pair_codes`."""
+    return np.stack([(codes >> 32).astype(np.int32), (codes & 0xFFFFFFFF).astype(np.int32)])
+
+
+def _growing_regions(node_step: np.ndarray, edges: np.ndarray, steps: int):
+    """Connected components of a graph whose nodes appear step by step (an edge with its later end).
+
+    ``node_step[p]`` is the step at which node ``p`` appears (``>= steps``: never). Yields, after
+    each step, ``(reg, key)``: ``reg[p]`` the region of every node present (-1 for the others),
+    regions numbered in the order of ``key``, the smallest node of each region.
+    """
+    node_step = np.minimum(node_step, steps).astype(np.min_scalar_type(steps))  # small: radix sorts
+    order = np.argsort(node_step, kind="stable")
+    node_end = np.searchsorted(node_step[order], np.arange(1, steps + 1), side="left")
+    edge_step = np.maximum(node_step[edges[0]], node_step[edges[1]])
+    eorder = np.argsort(edge_step, kind="stable")
+    edge_end = np.searchsorted(edge_step[eorder], np.arange(1, steps + 1), side="left")
+    ea, eb = edges[0][eorder], edges[1][eorder]
+    del edge_step, eorder
+    reg = np.full(node_step.size, -1, np.int64)
+    key = np.zeros(0, np.int64)
+    n0 = e0 = 0
+    for t in range(steps):
+        n1, e1 = node_end[t], edge_end[t]
+        if n1 > n0 or e1 > e0:
+            new = order[n0:n1]
+            reg[new] = key.size + np.arange(new.size)
+            keys = np.concatenate([key, new])
+            if e1 > e0:
+                a, b = reg[ea[e0:e1]], reg[eb[e0:e1]]
+                graph = sparse.coo_matrix((np.ones(a.size, bool), (a, b)), shape=(keys.size, keys.size))
+                n, lab = csgraph.connected_components(graph, directed=False)
+                key = np.full(n, keys.max() + 1, np.int64)
+                np.minimum.at(key, lab, keys)
+            else:
+                lab, key = np.arange(keys.size), keys
+            srt = np.argsort(key)
+            rank = np.empty(key.size, np.int64)
+            rank[srt] = np.arange(key.size)
+            key = key[srt]
+            present = order[:n1]
+            reg[present] = rank[lab[reg[present]]]
+        n0, e0 = n1, e1
+        yield reg, key
+
+
+def _sweep_sides(volume: Volume, isovalues: Sequence[float], components):
+    """Sides and nesting of the components of an isovalue sweep (isovalues ascending).
+
+    Every region of ``{f > v_i}`` / ``{f <= v_i}`` is a union of pieces (:func:`_pieces`), named by
+    its smallest piece -- which orders the regions as ``ndimage.label`` numbers them, by their first
+    voxel. Going down the levels the upper regions only grow and merge, going up the lower ones:
+    each level's regions come from the previous level's and the pieces that join (26-connected
+    across faces, edges and corners for the upper side, 6-connected across faces for the lower).
+
+    Returns ``(sides, overlaps)`` as :func:`_level_sides`; region ``a2`` of level ``i + 1``
+    overlaps only the upper region of level ``i`` it lies in, and lower region ``b`` of level ``i``
+    only the one of level ``i + 1`` it lies in.
+    """
+    L = len(isovalues)
+    pieces, band, face, diagonal = _pieces(np.asarray(volume.data), isovalues)
+    flat = pieces.ravel()
+    voxels = []
+    for i in range(L):
+        up, dn, rows = _vertex_voxels(volume, float(isovalues[i]), components[i])
+        voxels.append((flat[up], flat[dn], rows))
+    del pieces, flat
+    keys, moved = [], []  # per side: the region of each component, that region at the next level swept
+    for col, side in enumerate(("upper", "lower")):
+        keys.append([np.zeros(0, np.int64)] * L)
+        moved.append([np.zeros(0, np.int64)] * L)
+        prev = None
+        for i, reg, key in _sweep_regions(band, face, diagonal, L, side):
+            keys[col][i] = _side_keys(reg, key, voxels[i][col], voxels[i][2], len(components[i]))
+            if prev is not None:
+                moved[col][prev] = _region_of(reg, key, keys[col][prev])
+            prev = i
+    (upper, lower), (parent, child) = keys, moved
+    sides = [[(int(a), int(b)) for a, b in zip(upper[i], lower[i])] for i in range(L)]
+    overlaps = [({(int(p), int(a2)) for p, a2 in zip(parent[i + 1], upper[i + 1])},
+                 {(int(b), int(c)) for b, c in zip(lower[i], child[i])}) for i in range(L - 1)]
+    return sides, overlaps
+
+
+def _sweep_regions(band: np.ndarray, face: np.ndarray, diagonal: np.ndarray, n: int, side: str):
+    """The regions of ``{f > v_i}`` (``side="upper"``, level n - 1 down to 0) or ``{f <= v_i}``
+    (``"lower"``, level 0 up) of a sweep over ``n`` isovalues, from its pieces (:func:`_pieces`).
+
+    Yields ``(i, reg, key)`` as :func:`_growing_regions`: ``reg[p]`` the region of piece ``p`` at
+    level ``i`` (-1: not on that side), ``key`` the smallest piece of each region, ascending.
+    """
+    band = band.astype(np.int64)
+    if side == "upper":  # piece p is in {f > v_i} for i <= band - 2; 26-connected
+        steps = _growing_regions(np.where(band >= 2, n + 1 - band, n), np.concatenate([face, diagonal], axis=1), n)
+        return ((n - 1 - t, reg, key) for t, (reg, key) in enumerate(steps))
+    steps = _growing_regions(np.where(band >= 1, band - 1, n), face, n)  # in {f <= v_i} for i >= band - 1
+    return ((t, reg, key) for t, (reg, key) in enumerate(steps))
+
+
+def _side_keys(reg: np.ndarray, key: np.ndarray, pieces: np.ndarray, rows: np.ndarray, n_rows: int) -> np.ndarray:
+    """The region (its key, 0: none) on one side of every component: the majority over its vertices."""
+    best = _majority_rows(rows, reg[pieces] + 1, n_rows)  # reg: -1 off the side
+    out = np.zeros(n_rows, np.int64)
+    out[best > 0] = key[best[best > 0] - 1]
+    return out
+
+
+def _region_of(reg: np.ndarray, key: np.ndarray, pieces: np.ndarray) -> np.ndarray:
+    """The region (its key) each of ``pieces`` lies in (0 for 0)."""
+    out = np.zeros(pieces.size, np.int64)
+    out[pieces > 0] = key[reg[pieces[pieces > 0]]]
+    return out
+
+
+def _level_sides(volumes: Sequence[Volume], isovalues: Sequence[float], components):
+    """Sides of every component and overlaps of consecutive levels' regions, level by level.
+
+    Labels ``{f > v}`` (26-connected) and ``{f <= v}`` (6-connected) of every level with
+    ``ndimage.label``. Returns ``(sides, overlaps)``: ``sides[i][k]`` the (upper, lower) region of
+    component ``k`` of level ``i`` (0: none), ``overlaps[i]`` the pairs of overlapping upper and of
+    overlapping lower regions of levels ``i`` and ``i + 1`` among those that are sides (None when a
+    level has no components).
+    """
+    n = len(components)
+    sides, overlaps, prev = [], [], None
+    for i in range(n):
+        cur = None
+        if components[i]:
+            if prev is not None and volumes[i].data.shape != volumes[i - 1].data.shape:
+                raise ParameterError(f"contour_tree: the volumes of levels {i - 1} and {i} differ in shape "
+                                     f"({volumes[i - 1].data.shape} and {volumes[i].data.shape}).")
+            cur = _level_regions(volumes[i], float(isovalues[i]), components[i])
+        sides.append([(int(a), int(b)) for a, b in zip(cur[0][0], cur[1][0])] if cur else [])
+        if i:
+            overlaps.append(None if prev is None or cur is None else
+                            tuple(_overlapping(p[1], p[2], c[1], c[2]) for p, c in zip(prev, cur)))
+        prev = cur
+    return sides, overlaps
+
+
+def _level_regions(vol: Volume, iso: float, comps: Sequence[Component]) -> list:
+    """Per side (upper, lower) of one level: the components' regions, those regions, and a volume of them.
+
+    The volume numbers the regions that are some component's side 1, 2, ... (0 elsewhere).
+    """
+    data = np.asarray(vol.data)
+    up, dn, rows = _vertex_voxels(vol, iso, comps)
+    above = data > iso
+    if data.dtype.kind in "fc":
+        finite = np.isfinite(data)
+        above &= finite
+        below = finite & ~above
+        del finite
+    else:
+        below = ~above
+    out = []
+    for mask, structure, where in ((above, _UPPER, up), (below, _LOWER, dn)):
+        lab = ndimage.label(mask, structure=structure)[0]
+        side = _majority_rows(rows, lab.ravel()[where], len(comps))
+        used = np.unique(side[side > 0])
+        lut = np.zeros(int(lab.max()) + 1, np.min_scalar_type(used.size))
+        lut[used] = np.arange(1, used.size + 1)
+        out.append((side, used, lut[lab]))
+        del lab
+    return out
+
+
+def _overlapping(used_a: np.ndarray, vol_a: np.ndarray, used_b: np.ndarray, vol_b: np.ndarray) -> set:
+    """Pairs of regions that share a voxel (regions given as 1.. numbered volumes, 0 elsewhere)."""
+    if used_a.size == 0 or used_b.size == 0:
         return set()
-    code = a[both].astype(np.int64) * (int(b.max()) + 1) + b[both]
-    return {(int(c) // (int(b.max()) + 1), int(c) % (int(b.max()) + 1)) for c in np.unique(code)}
+    both = (vol_a > 0) & (vol_b > 0)
+    code = vol_a[both].astype(np.int64) * (used_b.size + 1) + vol_b[both]
+    hits = np.flatnonzero(np.bincount(code, minlength=(used_a.size + 1) * (used_b.size + 1)))
+    return {(int(used_a[h // (used_b.size + 1) - 1]), int(used_b[h % (used_b.size + 1) - 1])) for h in hits}
+
+
+def _is_sweep(volumes: Sequence[Volume], isovalues: Sequence[float]) -> bool:
+    """True for one volume at ascending isovalues (its upper sets nest), of int32-numberable voxels."""
+    first = volumes[0]
+    return (np.asarray(first.data).size < 2 ** 31 - 1 and all(v is first for v in volumes)
+            and all(float(a) <= float(b) for a, b in itertools.pairwise(isovalues)))
 
 
 def contour_tree(volumes: Sequence[Volume], isovalues: Sequence[float],
@@ -160,31 +466,40 @@ def contour_tree(volumes: Sequence[Volume], isovalues: Sequence[float],
     arc: it is born or dies, or contours join or split next to it. Changes of
     genus alone are not events of a contour tree. Sec. 2 and 7 of the paper
     (the contour tree it compares with).
+
+    How it is computed -- the same regions, numbered as ``ndimage.label``
+    numbers them, so the same sides, relations, arcs and events as labelling
+    both sides of every level: for an isovalue sweep (one volume, ascending
+    isovalues) the finite voxels are split once into pieces, 6-connected sets
+    of voxels between the same two consecutive isovalues (scikit-image's
+    ``label`` in blocks of 4M voxels), and the pieces' face adjacency, and
+    their edge and corner adjacency where only 26-connectivity can join them,
+    are scanned once. Every region of every level is a union of pieces: the
+    upper regions grow as connected components of the piece graph from the
+    top level down, the lower ones from the bottom up, and each is named by
+    its smallest piece. The nesting of consecutive levels is then read off
+    the pieces (the region of level ``i`` that a region of level ``i + 1``
+    lies in), with no label volume per level and no overlap of whole volumes.
+    A time series (or unsorted isovalues) labels both sides of every level
+    with ``ndimage.label`` and overlaps, with ``bincount`` on the voxels in
+    both, only the regions that are some component's side.
     """
     n = len(components)
     if not (len(volumes) == len(isovalues) == n):
         raise ParameterError("contour_tree: volumes, isovalues and components must have one entry per level.")
-    sides: list[list[tuple[int, int]]] = []
-    labels: list[tuple[np.ndarray, np.ndarray] | None] = []
-    for i in range(n):
-        if not components[i]:
-            sides.append([])
-            labels.append(None)
-            continue
-        lab_u, lab_l = _regions(volumes[i], float(isovalues[i]))
-        sides.append([_component_sides(volumes[i], float(isovalues[i]), c, lab_u, lab_l) for c in components[i]])
-        labels.append((lab_u, lab_l))
+    if n and _is_sweep(volumes, isovalues):
+        sides, overlaps = _sweep_sides(volumes[0], isovalues, components)
+    else:
+        sides, overlaps = _level_sides(volumes, isovalues, components)
     relations: list[tuple[Node, Node]] = []
     for i in range(n - 1):
-        if labels[i] is None or labels[i + 1] is None:
+        if overlaps[i] is None:
             continue
-        over_u = _overlaps(labels[i][0], labels[i + 1][0])
-        over_l = _overlaps(labels[i][1], labels[i + 1][1])
+        over_u, over_l = overlaps[i]
         for k, (a, b) in enumerate(sides[i]):
             for k2, (a2, b2) in enumerate(sides[i + 1]):
                 if a and b and a2 and b2 and (a, a2) in over_u and (b, b2) in over_l:
                     relations.append(((i, k), (i + 1, k2)))
-        labels[i] = None  # free memory as we go
     succ: dict[Node, list[Node]] = {}
     pred: dict[Node, list[Node]] = {}
     for s, t in relations:

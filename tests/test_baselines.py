@@ -308,6 +308,7 @@ CASES = {
     "descending": lambda: tuple(reversed(x) for x in _sweep(datasets.gauss_blob(24), 9)),
     "time-series": _series,
     "5jets": lambda: (datasets.five_jets(20, 4), [0.5] * 4),
+    "noise": lambda: _sweep(Volume(_noise((14, 15, 16), 0.8, 5, nan=0.002)), 7),  # ambiguous faces, ties
 }
 
 
@@ -320,7 +321,7 @@ def case(request):
 
 
 def test_contour_tree_equals_the_reference(case):
-    name, volumes, isovalues, comps = case
+    _, volumes, isovalues, comps = case
     ct = baselines.contour_tree(volumes, isovalues, comps)
     relations, arcs, events, reps = ref_contour_tree(volumes, isovalues, comps)
     assert ct.representatives == reps
@@ -328,7 +329,7 @@ def test_contour_tree_equals_the_reference(case):
 
 
 def test_similarity_map_equals_the_reference(case):
-    name, volumes, isovalues, comps = case
+    _, volumes, isovalues, _ = case
     fields = baselines.distance_fields(volumes, isovalues)
     ref_fields = ref_distance_fields(volumes, isovalues)
     assert np.array_equal(fields, ref_fields)
@@ -337,3 +338,92 @@ def test_similarity_map_equals_the_reference(case):
     for count in (1, 2, 3, len(isovalues)):
         assert (baselines.similarity_representatives(sim, count)
                 == baselines.similarity_representatives(ref, count))
+
+
+# ----------------------------------------------------------------------------- the sweep's regions
+
+def _noise(shape, sigma, seed, nan=0.0):
+    from scipy.ndimage import gaussian_filter
+
+    rng = np.random.default_rng(seed)
+    f = rng.standard_normal(shape)
+    f = (gaussian_filter(f, sigma) if sigma else f).astype(np.float32)
+    if nan:
+        f[rng.random(shape) < nan] = np.nan
+    return f
+
+
+NOISE = {
+    "white": lambda: _noise((9, 10, 11), 0, 1),          # every voxel its own piece: saddles everywhere
+    "smooth-nan": lambda: _noise((20, 18, 22), 1.0, 2, nan=0.01),
+    "gauss-blob": lambda: np.asarray(datasets.gauss_blob(20).data),
+    "rayleigh-taylor": lambda: np.asarray(datasets.rayleigh_taylor((16, 16, 24)).data),
+}
+
+
+@pytest.mark.parametrize("name", sorted(NOISE))
+@pytest.mark.parametrize("block", [None, 2, 1])
+def test_sweep_regions_are_the_ndimage_labels_of_every_level(name, block, monkeypatch):
+    """Voxel by voxel, and numbered alike: the sweep's regions are ndimage.label's of every level."""
+    data = NOISE[name]()
+    if block:  # labelling blocks / scan slabs of `block` slices: pieces cut at block boundaries
+        monkeypatch.setattr(baselines, "_BLOCK_VOXELS", block * data.shape[1] * data.shape[2])
+        monkeypatch.setattr(baselines, "_SCAN_VOXELS", data.shape[1] * data.shape[2])
+    finite = np.isfinite(data)
+    lo, hi = float(np.nanmin(data)), float(np.nanmax(data))
+    iso = [lo + (i + 1) * (hi - lo) / 9 for i in range(8)]
+    pieces, band, face, diagonal = baselines._pieces(data, iso)
+    assert band[pieces][finite].min() >= 1 and not pieces[~finite].any()
+    for side, structure in (("upper", _REF_UPPER), ("lower", _REF_LOWER)):
+        seen = []
+        for i, reg, key in baselines._sweep_regions(band, face, diagonal, len(iso), side):
+            above = finite & (data > iso[i])
+            ref = ndimage.label(above if side == "upper" else finite & ~above, structure=structure)[0]
+            assert np.array_equal(reg[pieces] + 1, ref), (side, i)
+            assert np.array_equal(key, [pieces.ravel()[np.flatnonzero(ref.ravel() == r)[0]]
+                                        for r in range(1, ref.max() + 1)])
+            seen.append(i)
+        assert seen == (list(range(len(iso)))[::-1] if side == "upper" else list(range(len(iso))))
+
+
+@pytest.mark.parametrize("name", ["rayleigh-taylor", "bucky-ball", "nan-wall", "gauss-blob", "zyx-spacing"])
+def test_contour_tree_across_block_boundaries_equals_the_reference(name, monkeypatch):
+    volumes, isovalues = CASES[name]()
+    volumes, isovalues = list(volumes), [float(v) for v in isovalues]
+    comps = [level_components(v, iso, 0.0)[0] for v, iso in zip(volumes, isovalues)]
+    shape = volumes[0].data.shape
+    monkeypatch.setattr(baselines, "_BLOCK_VOXELS", 3 * shape[1] * shape[2])
+    monkeypatch.setattr(baselines, "_SCAN_VOXELS", 2 * shape[1] * shape[2])
+    ct = baselines.contour_tree(volumes, isovalues, comps)
+    relations, arcs, events, reps = ref_contour_tree(volumes, isovalues, comps)
+    assert (ct.relations, ct.arcs, ct.events, ct.representatives) == (relations, arcs, events, reps)
+
+
+def test_numpy_isovalues_compare_like_python_floats():
+    """float32 data against np.float64 isovalues: compared as float(isovalue), as the reference does."""
+    f = np.asarray(datasets.gauss_blob(20).data, dtype=np.float32).copy()
+    iso = [np.float64(v) for v in np.linspace(0.1, 0.7, 7)]
+    f[f.shape[0] // 2] = np.float32(iso[3])  # a slice of values equal to an isovalue in float32
+    vol = Volume(f)
+    comps = [level_components(vol, float(v), 0.0)[0] for v in iso]
+    ct = baselines.contour_tree([vol] * len(iso), iso, comps)
+    assert (ct.relations, ct.arcs, ct.events, ct.representatives) == ref_contour_tree([vol] * len(iso), iso, comps)
+
+
+def test_majority_rows_ties_go_to_the_smallest_label():
+    rng = np.random.default_rng(3)
+    for n_rows in (1, 3, 5_000_000):  # the last one takes the sort-based path
+        for _ in range(30 if n_rows < 100 else 3):
+            rows = np.sort(rng.integers(0, min(n_rows, 4), rng.integers(0, 30)))
+            labels = rng.integers(0, 5, rows.size) * rng.integers(1, 4)
+            got = baselines._majority_rows(rows, labels, n_rows)
+            for r in range(min(n_rows, 4)):
+                mine = labels[(rows == r) & (labels > 0)]
+                assert got[r] == (np.bincount(mine).argmax() if mine.size else 0)
+
+
+def test_time_series_of_different_shapes_is_a_one_line_error():
+    a, b = Volume(np.asarray(datasets.gauss_blob(16).data)), Volume(np.asarray(datasets.gauss_blob(18).data))
+    comps = [level_components(v, 0.3, 0.0)[0] for v in (a, b)]
+    with pytest.raises(ParameterError, match="differ in shape"):
+        baselines.contour_tree([a, b], [0.3, 0.3], comps)

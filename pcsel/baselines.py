@@ -487,6 +487,8 @@ def contour_tree(volumes: Sequence[Volume], isovalues: Sequence[float],
     n = len(components)
     if not (len(volumes) == len(isovalues) == n):
         raise ParameterError("contour_tree: volumes, isovalues and components must have one entry per level.")
+    if not all(isinstance(v, Volume) and np.ndim(v.data) == 3 for v in volumes):
+        raise ParameterError("contour_tree: every volume must be a pcsel.isosurface.Volume of 3-D data.")
     if n and _is_sweep(volumes, isovalues):
         sides, overlaps = _sweep_sides(volumes[0], isovalues, components)
     else:

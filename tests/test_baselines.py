@@ -427,3 +427,7 @@ def test_time_series_of_different_shapes_is_a_one_line_error():
     comps = [level_components(v, 0.3, 0.0)[0] for v in (a, b)]
     with pytest.raises(ParameterError, match="differ in shape"):
         baselines.contour_tree([a, b], [0.3, 0.3], comps)
+    with pytest.raises(ParameterError, match="Volume"):
+        baselines.contour_tree([np.asarray(a.data)] * 2, [0.3, 0.3], comps)
+    with pytest.raises(ParameterError, match="one entry per level"):
+        baselines.contour_tree([a], [0.3, 0.3], comps)

@@ -19,10 +19,10 @@ import numpy as np
 from .components import Component, split_components
 from .errors import InputError, ParameterError, check_int
 from .io import CLOUD_SUFFIXES, MESH_SUFFIXES, check_volume_memory, list_folder, memory_limit, read_surface_file, read_volume, volume_suffix
-from .isosurface import Volume, extract_isosurface
+from .isosurface import Volume, isosurface_mesh
 from .level import sweep_isovalues
 
-__all__ = ["InputSet", "resolve_input", "level_components"]
+__all__ = ["InputSet", "VolumeLevel", "resolve_input", "level_components"]
 
 SURFACE_SUFFIXES = set(MESH_SUFFIXES) | set(CLOUD_SUFFIXES)
 
@@ -100,6 +100,8 @@ def _check_volume(volume: Volume, max_memory, loaded: bool) -> None:
 
 def _nan_note(volume: Volume) -> str | None:
     """A note when some voxels are NaN/inf (they are masked, see :mod:`pcsel.isosurface`)."""
+    if volume.all_finite:
+        return None
     bad = int(volume.data.size - np.count_nonzero(np.isfinite(volume.data)))
     if not bad:
         return None
@@ -147,10 +149,24 @@ def _range_notes(volume: Volume, values: list[float]) -> list[str]:
             f"range ({lo:g}, {hi:g}): {'those levels are' if len(out) > 1 else 'that level is'} empty."]
 
 
-def _volume_builder(volume: Volume, isovalue: float):
-    def build(min_area: float):
-        return level_components(volume, isovalue, min_area)
-    return build
+@dataclass(frozen=True, eq=False)
+class VolumeLevel:
+    """Builder of one level of an in-memory volume: its isosurface at ``isovalue``.
+
+    A plain object (not a closure) so the pipeline can hand workers the same
+    level on a shared, file-backed copy of the volume (:meth:`on`) instead of
+    a copy of the volume per call.
+    """
+
+    volume: Volume
+    isovalue: float
+
+    def __call__(self, min_area: float):
+        return level_components(self.volume, self.isovalue, min_area)
+
+    def on(self, volume: Volume) -> "VolumeLevel":
+        """The same level on another copy of the volume."""
+        return VolumeLevel(volume, self.isovalue)
 
 
 def _file_volume_builder(path: Path, isovalue: float, read_kw: dict, expect: tuple, notes: list):
@@ -249,7 +265,7 @@ def resolve_input(source, *, levels=None, isovalues=None, value_range=None, isov
                     notes.append(note)
             return InputSet("time-series", "<volumes>", [float(i) for i in range(len(vols))],
                             [f"<volume {i}>" for i in range(len(vols))],
-                            [_volume_builder(v, iso) for v in vols], vols[0].cell_size, vols[0].cell_size ** 2,
+                            [VolumeLevel(v, iso) for v in vols], vols[0].cell_size, vols[0].cell_size ** 2,
                             notes)
         _no_sweep(levels, isovalues, value_range, isovalue, "a list of surfaces")
         notes = _in_memory_notes(source)  # here, not in the builders: those may run in other processes
@@ -342,7 +358,7 @@ def _volume_input(volume: Volume, source: str, levels, isovalues, value_range, i
     vals = _sweep_values(volume, levels, isovalues, value_range)
     notes = [n for n in [_nan_note(volume)] if n] + (_range_notes(volume, vals) if isovalues is not None else [])
     return InputSet("isovalues", source, vals, [f"isovalue {v:.6g}" for v in vals],
-                    [_volume_builder(volume, v) for v in vals], volume.cell_size, volume.cell_size ** 2, notes)
+                    [VolumeLevel(volume, v) for v in vals], volume.cell_size, volume.cell_size ** 2, notes)
 
 
 def _time_series_isovalue(isovalue, levels, isovalues, where: str) -> float:
@@ -368,5 +384,5 @@ def _no_sweep(levels, isovalues, value_range, isovalue, what: str) -> None:
 
 def level_components(volume: Volume, isovalue: float, min_area: float) -> tuple[list[Component], list[float]]:
     """Components of the isosurface at ``isovalue``, and the dropped areas."""
-    verts, tris = extract_isosurface(volume, isovalue)
+    verts, tris = isosurface_mesh(volume, isovalue)
     return split_components(verts, tris, min_area)

@@ -14,7 +14,7 @@ from functools import cached_property
 import numpy as np
 from skimage.measure import marching_cubes
 
-__all__ = ["Volume", "extract_isosurface"]
+__all__ = ["Volume", "extract_isosurface", "file_backed", "isosurface_mesh", "vtk_field"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,26 +78,80 @@ def extract_isosurface(volume: Volume, isovalue: float) -> tuple[np.ndarray, np.
         Vertices shared between adjacent triangles. Empty when the isovalue is
         outside the open data range: in a sweep an empty level is data.
     """
+    verts, faces = isosurface_mesh(volume, isovalue)
+    return verts.astype(np.float64, copy=False), faces
+
+
+def isosurface_mesh(volume: Volume, isovalue: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`extract_isosurface` with compact vertices: float32 when that is their exact value.
+
+    VTK computes the grid coordinates in float32; with the origin at 0 they
+    are the world coordinates as they are, so no float64 copy is made.
+    """
     data = volume.data
     lo, hi = volume.finite_range
-    empty = (np.zeros((0, 3)), np.zeros((0, 3), np.int32))
     if not (lo < isovalue < hi) or min(data.shape) < 2:
-        return empty
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int32)
     if volume.all_finite:
         verts, faces = _flying_edges(data, float(isovalue), volume.spacing, volume.axes)
     else:
         verts, faces = _masked_marching_cubes(data, float(isovalue), volume.spacing, volume.axes, lo)
-    verts += np.asarray(volume.origin if volume.axes != "zyx" else volume.origin[::-1], dtype=np.float64)
-    return verts, faces
+    origin = np.asarray(volume.origin if volume.axes != "zyx" else volume.origin[::-1], dtype=np.float64)
+    if verts.dtype == np.float32 and not origin.any():
+        verts += np.float32(0.0)  # what adding the zero origin in float64 does: -0.0 becomes 0.0
+        return verts, faces
+    return verts.astype(np.float64, copy=False) + origin, faces
+
+
+def vtk_field(data: np.ndarray) -> np.ndarray:
+    """``data`` as the contiguous float32/float64 array VTK's flying edges reads (no copy when it is one)."""
+    return np.ascontiguousarray(data if data.dtype in (np.float32, np.float64) else data.astype(np.float32))
+
+
+def file_backed(volume: Volume, path) -> Volume:
+    """``volume`` on a read-only memory map of ``path`` (written here as ``.npy``), for worker processes.
+
+    The file holds :func:`vtk_field` of the data, written a slab at a time
+    (no full-size copy in memory); workers handed the map read the same
+    pages instead of a copy of the volume per call. The NaN scan and value
+    range already computed are carried over. Raises OSError when the file
+    cannot be written (it is then removed).
+    """
+    import os
+
+    data = volume.data
+    dtype = data.dtype if data.dtype in (np.float32, np.float64) else np.dtype(np.float32)
+    slab = max(1, (64 << 20) // max(1, data[0].size * dtype.itemsize))
+    header = {"descr": np.lib.format.dtype_to_descr(dtype), "fortran_order": False, "shape": data.shape}
+    try:
+        with open(path, "wb") as fh:
+            np.lib.format.write_array_header_1_0(fh, header)
+            for i in range(0, data.shape[0], slab):
+                fh.write(memoryview(np.ascontiguousarray(data[i:i + slab], dtype=dtype)).cast("B"))
+        mapped = np.load(path, mmap_mode="r")
+    except BaseException:
+        try:
+            os.unlink(path)
+        except OSError:
+            pass
+        raise
+    shared = Volume(mapped, volume.spacing, volume.origin, volume.axes, volume.source)
+    shared.__dict__["all_finite"] = volume.all_finite
+    shared.__dict__["finite_range"] = volume.finite_range
+    return shared
 
 
 def _flying_edges(data: np.ndarray, isovalue: float, spacing, axes: str):
-    """VTK ``vtkFlyingEdges3D``: ~7x faster than scikit-image, same triangles."""
+    """VTK ``vtkFlyingEdges3D``: ~7x faster than scikit-image, same triangles.
+
+    Returns VTK's float32 vertices (in array-axis order unless ``axes`` is
+    ``"zyx"``) and int32 triangles, each copied once out of VTK's arrays.
+    """
     from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
     from vtkmodules.vtkCommonDataModel import vtkImageData
     from vtkmodules.vtkFiltersCore import vtkFlyingEdges3D
 
-    field = np.ascontiguousarray(data if data.dtype in (np.float32, np.float64) else data.astype(np.float32))
+    field = vtk_field(data)
     img = vtkImageData()
     img.SetDimensions(field.shape[2], field.shape[1], field.shape[0])  # VTK x = last array axis
     img.SetSpacing(float(spacing[2]), float(spacing[1]), float(spacing[0]))
@@ -111,21 +165,25 @@ def _flying_edges(data: np.ndarray, isovalue: float, spacing, axes: str):
     fe.Update()
     out = fe.GetOutput()
     if out.GetNumberOfPoints() == 0:
-        return np.zeros((0, 3)), np.zeros((0, 3), np.int32)
-    verts = vtk_to_numpy(out.GetPoints().GetData()).astype(np.float64)
-    faces = vtk_to_numpy(out.GetPolys().GetConnectivityArray()).reshape(-1, 3).astype(np.int32)
-    if axes == "zyx":  # VTK's (x, y, z) is the file's (x, y, z)
-        return verts, np.ascontiguousarray(faces[:, ::-1])
-    return np.ascontiguousarray(verts[:, ::-1]), faces  # back to array-axis order
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32)
+    verts = vtk_to_numpy(out.GetPoints().GetData())
+    faces = vtk_to_numpy(out.GetPolys().GetConnectivityArray()).reshape(-1, 3)
+    if axes == "zyx":  # VTK's (x, y, z) is the file's (x, y, z); the axis swap mirrors: keep outward orientation
+        verts, faces = np.array(verts), np.ascontiguousarray(faces[:, ::-1], dtype=np.int32)
+    else:  # back to array-axis order
+        verts, faces = np.ascontiguousarray(verts[:, ::-1]), faces.astype(np.int32)
+    return verts, faces
 
 
 def _masked_marching_cubes(data: np.ndarray, isovalue: float, spacing, axes: str, lo: float):
     """scikit-image marching cubes with NaN/inf cells masked out (no surface through them)."""
     finite = np.isfinite(data)
     field = np.where(finite, data, lo).astype(np.float32)  # value only read where the mask is True
+    mask = _cells_all_finite(finite)
+    del finite
     try:
         verts, faces, _, _ = marching_cubes(field, level=isovalue, spacing=tuple(float(s) for s in spacing),
-                                            mask=_cells_all_finite(finite), allow_degenerate=False)
+                                            mask=mask, allow_degenerate=False)
     except RuntimeError as exc:  # every crossing is in a masked (NaN) cell: an empty level, not an error
         if "No surface found" not in str(exc):
             raise

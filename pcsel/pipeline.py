@@ -20,6 +20,16 @@ back on later runs; with ``jobs`` the levels, clouds, level pairs and paths
 run in parallel (joblib), and with ``scheduler`` on a Dask cluster. Only
 numpy data and frozen dataclasses of numpy cross process boundaries; the
 results are bit-identical with or without cache, for any ``jobs``.
+
+Memory: levels are streamed. Each level's meshes (float32 vertices where
+exact, int32 triangles) are appended to a file in the run's scratch folder
+as soon as the level is built and dropped from memory; after the surfaces
+stage the file is mapped once, copy-on-write, and every component is a view
+of it (resident only while read, reclaimable). Local workers get the volume
+as one read-only map of a ``.npy`` written once, and sampling tasks get a
+level's place in the mesh file: nothing large is copied per call. The
+scratch folder (under ``$TMPDIR``) is removed when the run ends; without one
+(no space, not POSIX) the same run keeps the meshes in memory.
 """
 
 from __future__ import annotations
@@ -27,6 +37,8 @@ from __future__ import annotations
 import math
 import os
 import re
+import shutil
+import tempfile
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -55,8 +67,9 @@ from .errors import (
     check_positive,
 )
 from .hausdorff import CloudTrees
-from .inputs import InputSet, level_components, resolve_input
-from .level import Level
+from .inputs import InputSet, VolumeLevel, level_components, resolve_input
+from .isosurface import Volume, file_backed
+from .level import Level, MeshSpill, SpilledLevel
 from .matching import Edge, Node, build_paths, match_levels
 from .refinement import REFINEMENTS, Segment, refine_path
 from .sampling import SAMPLINGS, component_seed, points_for_area, sample_component
@@ -275,15 +288,21 @@ _CODECS = {
 # ----------------------------------------------------------------------------- tasks
 # What runs in a worker: compute one stage call, publish it, return it (numpy only).
 
-def _run_level(build, area_floor: float, notes: list):
+def _run_level(build, area_floor: float, notes: list, volume=None):
     """Components of one level, and the notes its builder added (``notes`` is the list the
-    builder appends to: shipped in the same task, so it is the builder's list in any process)."""
+    builder appends to: shipped in the same task, so it is the builder's list in any process).
+    ``volume``: the volume of a :class:`VolumeLevel` shipped on its own (shared, see
+    :meth:`_Context.share`)."""
+    if volume is not None:
+        build = build.on(volume)
     before = list(notes)
     comps, dropped = build(area_floor)
     return list(comps), [float(a) for a in dropped], [n for n in notes if n not in before]
 
 
 def _run_clouds(components, counts, seed: int, stage: str, sampling: str):
+    if isinstance(components, SpilledLevel):  # sent by reference: read from the run's mesh file
+        components = components.components()
     return level_clouds(components, counts, seed=seed, stage=stage, sampling=sampling)
 
 
@@ -341,6 +360,8 @@ class _Context:
     report: Progress = field(default=lambda stage, done, total: None)
     reuse: Reuse = field(default_factory=Reuse)
     _client: object = None
+    _scratch: Path | None = None
+    _shared: dict = field(default_factory=dict)
 
     def __enter__(self):
         if self.scheduler is not None:
@@ -360,41 +381,126 @@ class _Context:
         return self
 
     def __exit__(self, *exc):
+        self._shared.clear()
         if self._client is not None and isinstance(self.scheduler, str):
             self._client.close()
         self._client = None
+        if self._scratch is not None:  # open maps of its files stay valid (POSIX)
+            shutil.rmtree(self._scratch, ignore_errors=True)
+            self._scratch = None
+
+    def scratch(self) -> Path | None:
+        """The run's private temporary folder (created on first use, removed on exit), or None.
+
+        Holds the shared copy of the volume and the level meshes between
+        stages; ``$TMPDIR`` chooses where. None where it cannot be created or
+        open files cannot be removed while mapped (not POSIX): the run then
+        keeps those in memory.
+        """
+        if self._scratch is None and os.name == "posix":
+            try:
+                parent = Path(tempfile.gettempdir())
+                _clean_stale_scratch(parent)
+                self._scratch = Path(tempfile.mkdtemp(prefix=f"{_SCRATCH_PREFIX}{os.getpid()}-", dir=parent))
+            except OSError:
+                return None
+        return self._scratch
+
+    @property
+    def on_dask(self) -> bool:
+        return self._client is not None
+
+    def remote(self, ncalls: int) -> bool:
+        """True when ``ncalls`` calls run in other processes (see :meth:`_map`)."""
+        return self.on_dask or (self.jobs > 1 and ncalls > 1)
+
+    def share(self, obj, held: dict | None = None):
+        """What to send workers instead of ``obj``: one copy shared by all calls that use it.
+
+        A Dask cluster gets one scattered copy; local workers get a volume
+        as a read-only map of a ``.npy`` in :meth:`scratch` (written once;
+        joblib passes maps by file name) and anything else as it is. The
+        shared copy lives as long as ``held`` (default: the run).
+        """
+        held = self._shared if held is None else held
+        got = held.get(id(obj))
+        if got is not None:
+            return got[1]
+        shared = obj
+        if self._client is not None:
+            shared = self._client.scatter([obj], hash=False)[0]
+        elif isinstance(obj, Volume) and self.scratch() is not None:
+            try:
+                shared = file_backed(obj, self._scratch / f"volume-{len(held)}.npy")
+            except OSError:  # disk full: joblib copies it to its own temporary folder instead
+                pass
+        held[id(obj)] = (obj, shared)  # obj is kept so its id is not reused
+        return shared
 
     def memo_map(self, stage: str, progress_stage: str, keys: list, args: list, done0: int = 0,
-                 total: int | None = None) -> list:
-        """Results of ``stage`` for every argument tuple: cache hits read here, misses computed in parallel."""
+                 total: int | None = None, *, ship: Callable | None = None,
+                 keep: Callable | None = None) -> list:
+        """Results of ``stage`` for every argument tuple: cache hits read here, misses computed in parallel.
+
+        ``ship(i, args)``: the arguments to send when call ``i`` runs in
+        another process (shared data by reference); ``keep(result)``: what to
+        hold of each result, applied as each arrives (hits and computed alike).
+        """
         total = len(args) if total is None else total
         decode = _CODECS[stage][1]
+        keep = keep or (lambda result: result)
         results: list = [None] * len(args)
         if self.cache is not None:
             for i, key in enumerate(keys):
-                results[i] = decode(self.cache.load(stage, key))
+                hit = decode(self.cache.load(stage, key))
+                results[i] = None if hit is None else keep(hit)
         miss = [i for i, r in enumerate(results) if r is None]
         self.reuse.add(stage, reused=len(args) - len(miss), computed=len(miss))
         done = done0 + len(args) - len(miss)
         self.report(progress_stage, done, total)
-        calls = [(stage, self.cache, keys[i] if self.cache is not None else None, args[i]) for i in miss]
-        for i, res in zip(miss, self._map(calls)):
-            results[i] = res
+        send = ship if ship is not None and self.remote(len(miss)) else (lambda i, a: a)
+        calls = ((stage, self.cache, keys[i] if self.cache is not None else None, send(i, args[i])) for i in miss)
+        todo = iter(miss)
+        for res in self._map(calls, len(miss)):  # not zip: its reused tuple would hold the last raw result
+            results[next(todo)] = keep(res)
+            del res  # only what keep() holds outlives the next call
             done += 1
             self.report(progress_stage, done, total)
         return results
 
-    def _map(self, calls: list):
-        if not calls:
+    def _map(self, calls, ncalls: int):
+        """Results of ``calls`` (an iterable of ``ncalls`` calls, consumed as they are dispatched), in order."""
+        if not ncalls:
             return iter(())
-        if self._client is None and (self.jobs == 1 or len(calls) == 1):
+        if not self.remote(ncalls):
             return (_compute_and_store(*c) for c in calls)
         if self._client is not None:
-            return _dask_generator(self._client, calls)
+            return _dask_generator(self._client, list(calls))
         from joblib import Parallel, delayed
 
-        return Parallel(n_jobs=min(self.jobs, len(calls)), return_as="generator")(
+        return Parallel(n_jobs=min(self.jobs, ncalls), return_as="generator")(
             delayed(_compute_and_store)(*c) for c in calls)
+
+
+_SCRATCH_PREFIX = "pcsel-run-"
+
+
+def _clean_stale_scratch(parent: Path) -> None:
+    """Remove scratch folders of runs that were killed (their process is gone)."""
+    from .selection import _pid_alive
+
+    try:
+        entries = list(parent.glob(_SCRATCH_PREFIX + "*"))
+    except OSError:
+        return
+    for p in entries:
+        pid = p.name[len(_SCRATCH_PREFIX):].split("-", 1)[0]
+        try:
+            mine = p.is_dir() and p.stat().st_uid == os.getuid()
+        except OSError:
+            continue
+        if mine and pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+            shutil.rmtree(p, ignore_errors=True)
 
 
 def _dask_generator(client, calls: list):
@@ -422,6 +528,8 @@ class SampledLevels:
     ----------
     input : InputSet
     levels : list of Level
+        Their components' arrays are views of the run's mesh file (see the
+        module docstring), valid after the run.
     coarse, dense : dict (level, component) -> (N, 3) float64 ndarray
     min_area : float
         The area floor used (world units).
@@ -493,15 +601,25 @@ def _sampled_levels(ctx: _Context, source, *, levels, isovalues, value_range, is
     level_keys = [stage_key("levels", level=fp, min_area=area_floor) if fp else None for fp in level_fps]
     notes = getattr(inp, "notes", None)
     before = list(notes) if notes is not None else []
+
+    def ship_level(i, args):  # a volume level's volume goes once to all workers, not once per call
+        build = args[0]
+        return (build.on(None), *args[1:], ctx.share(build.volume)) if isinstance(build, VolumeLevel) else args
+
+    # each level's meshes go to the run's mesh file as the level arrives: never all of them in memory
+    spill = MeshSpill(ctx.scratch())
     built = ctx.memo_map("levels", "surfaces", level_keys,
-                         [(b, area_floor, notes if notes is not None else []) for b in inp.builders])
+                         [(b, area_floor, notes if notes is not None else []) for b in inp.builders],
+                         ship=ship_level, keep=lambda res: (spill.put(res[0]), res[1], res[2]))
     if notes is not None:  # the builders' notes, in level order whichever process or cache made them
         merged = list(before)
         for _c, _d, level_notes in built:
             merged += [n for n in level_notes if n not in merged]
         notes[:] = merged
-    level_list = [Level(i, float(inp.values[i]), inp.sources[i], tuple(c), tuple(d))
+    stored = [c for c, _d, _n in built]
+    level_list = [Level(i, float(inp.values[i]), inp.sources[i], tuple(spill.components(c)), tuple(d))
                   for i, (c, d, _n) in enumerate(built)]
+    del built
     all_comps = [c for lv in level_list for c in lv.components]
     if not all_comps:
         raise InputError(f"{inp.source}: no level has a surface (every level is empty"
@@ -513,12 +631,23 @@ def _sampled_levels(ctx: _Context, source, *, levels, isovalues, value_range, is
     # 2. clouds: the density is global, so a key holds the per-component counts
     jobs, keys = [], []
     for i, lv in enumerate(level_list):
+        comps = list(lv.components)
         for stage, size in (("coarse", coarse_points), ("dense", dense_points)):
-            counts = cloud_counts(lv.components, size, largest, largest_points)
-            jobs.append((list(lv.components), counts, seed, stage, sampling))
+            counts = cloud_counts(comps, size, largest, largest_points)
+            jobs.append((comps, counts, seed, stage, sampling))
             keys.append(stage_key("clouds", level=level_keys[i], stage=stage, counts=counts, seed=seed,
                                   sampling=sampling) if level_keys[i] else None)
-    clouds = ctx.memo_map("clouds", "sampling", keys, jobs)
+
+    scattered: dict = {}  # Dask: each level's components once for both stages, released after them
+
+    def ship_clouds(j, args):
+        if ctx.on_dask:  # one scattered copy of the level for both stages
+            return (ctx.share(args[0], scattered), *args[1:])
+        level = stored[j // 2]  # local workers: the level's place in the mesh file
+        return (level, *args[1:]) if isinstance(level, SpilledLevel) else args
+
+    clouds = ctx.memo_map("clouds", "sampling", keys, jobs, ship=ship_clouds)
+    del stored, scattered
     coarse, dense, coarse_ids, dense_ids = {}, {}, {}, {}
     for j, (lv_clouds, key) in enumerate(zip(clouds, keys)):
         i, stage = divmod(j, 2)

@@ -63,13 +63,23 @@ def sample_component(component: Component, n_points: int, *, seed: int,
         if sampling == "vertices" or pts.shape[0] <= n_points:
             return np.array(pts, dtype=np.float64)
         o3d.utility.random.seed(int(seed))
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(_buffer(pts, np.float64)))
         return np.asarray(pcd.farthest_point_down_sample(int(n_points)).points, dtype=np.float64)
     o3d.utility.random.seed(int(seed))
-    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(component.vertices),
-                                     o3d.utility.Vector3iVector(component.triangles))
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(_buffer(component.vertices, np.float64)),
+                                     o3d.utility.Vector3iVector(_buffer(component.triangles, np.int32)))
     pcd = mesh.sample_points_poisson_disk(int(n_points), init_factor=5)
     pts = np.asarray(pcd.points, dtype=np.float64)
     if pts.shape[0] == 0:  # all triangles degenerate: fall back to the vertices
         pts = np.array(component.vertices, dtype=np.float64)
     return pts
+
+
+def _buffer(a: np.ndarray, dtype) -> np.ndarray:
+    """``a`` as the writeable C-contiguous array Open3D copies in one block.
+
+    Open3D converts any other layout element by element (float32 vertices:
+    ~100x slower) and refuses read-only buffers.
+    """
+    a = np.ascontiguousarray(a, dtype=dtype)
+    return a if a.flags.writeable else a.copy()

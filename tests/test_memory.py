@@ -79,12 +79,13 @@ def test_levels_are_streamed_to_the_mesh_file_one_at_a_time(monkeypatch):
     assert all(c.vertices.flags.writeable for c in comps)  # copy-on-write: Open3D takes them as they are
 
 
-def test_streamed_run_matches_the_in_memory_run(monkeypatch):
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_streamed_run_matches_the_in_memory_run(monkeypatch, jobs):
     """The mesh file changes nothing: same selection and clouds as with the levels kept in memory."""
     vol = _field()
-    streamed = pcsel.select(vol, epsilon=1.0, **KW)
+    streamed = pcsel.select(vol, epsilon=1.0, **{**KW, "jobs": jobs})
     monkeypatch.setattr(pipeline._Context, "scratch", lambda self: None)
-    kept = pcsel.select(vol, epsilon=1.0, **KW)
+    kept = pcsel.select(vol, epsilon=1.0, **{**KW, "jobs": jobs})
     assert not any(_base_is_mmap(c.vertices) for c in kept.surfaces.values())
     assert json.dumps(streamed.to_dict(), sort_keys=True) == json.dumps(kept.to_dict(), sort_keys=True)
     for n, c in kept.surfaces.items():

@@ -89,6 +89,11 @@ def _map(path) -> np.ndarray:
         return np.frombuffer(mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_COPY), np.uint8)
 
 
+def _mapping(buf: np.ndarray) -> mmap.mmap:
+    view = buf.base
+    return view.obj if isinstance(view, memoryview) else view
+
+
 class MeshSpill:
     """The meshes of a run's levels, in one scratch file instead of in memory.
 
@@ -148,6 +153,15 @@ class MeshSpill:
             except OSError:
                 pass
             self._fh = None
+
+    def release(self) -> None:
+        """Drop the file's pages from this process's resident memory (they are read again on use).
+
+        Only for pages nothing has written to (a private map forgets writes):
+        the pipeline calls it after sampling and at the end of a run.
+        """
+        if self._buf is not None and self._buf.size and hasattr(mmap, "MADV_DONTNEED"):
+            _mapping(self._buf).madvise(mmap.MADV_DONTNEED)
 
     def components(self, level) -> list[Component]:
         """The components of a level :meth:`put` returned (``level``), from one map of the whole file."""

@@ -362,6 +362,7 @@ class _Context:
     _client: object = None
     _scratch: Path | None = None
     _shared: dict = field(default_factory=dict)
+    _spills: list = field(default_factory=list)
 
     def __enter__(self):
         if self.scheduler is not None:
@@ -382,6 +383,9 @@ class _Context:
 
     def __exit__(self, *exc):
         self._shared.clear()
+        for spill in self._spills:  # what the run read of its meshes need not stay resident
+            spill.release()
+        self._spills.clear()
         if self._client is not None and isinstance(self.scheduler, str):
             self._client.close()
         self._client = None
@@ -608,6 +612,7 @@ def _sampled_levels(ctx: _Context, source, *, levels, isovalues, value_range, is
 
     # each level's meshes go to the run's mesh file as the level arrives: never all of them in memory
     spill = MeshSpill(ctx.scratch())
+    ctx._spills.append(spill)
     built = ctx.memo_map("levels", "surfaces", level_keys,
                          [(b, area_floor, notes if notes is not None else []) for b in inp.builders],
                          ship=ship_level, keep=lambda res: (spill.put(res[0]), res[1], res[2]))
@@ -648,6 +653,7 @@ def _sampled_levels(ctx: _Context, source, *, levels, isovalues, value_range, is
 
     clouds = ctx.memo_map("clouds", "sampling", keys, jobs, ship=ship_clouds)
     del stored, scattered
+    spill.release()  # sampling in this process (jobs=1) read every mesh
     coarse, dense, coarse_ids, dense_ids = {}, {}, {}, {}
     for j, (lv_clouds, key) in enumerate(zip(clouds, keys)):
         i, stage = divmod(j, 2)

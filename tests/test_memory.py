@@ -111,6 +111,17 @@ def test_a_full_disk_keeps_the_levels_in_memory(tmp_path, monkeypatch):
     assert MeshSpill(None).put(comps) == comps
 
 
+def test_released_pages_are_read_again_from_the_file(tmp_path):
+    comps, _ = split_components(*isosurface_mesh(Volume(sphere_field(40)), 12.0))
+    spill = MeshSpill(tmp_path)
+    back = spill.components(spill.put(comps))
+    assert float(back[0].vertices.sum()) == float(comps[0].vertices.sum())  # touch every page
+    spill.release()
+    (tmp_path / "meshes.bin").unlink()  # as when the run's scratch folder is removed
+    assert all(np.array_equal(a.vertices, b.vertices) and np.array_equal(a.triangles, b.triangles)
+               for a, b in zip(back, comps))
+
+
 def test_workers_share_one_file_backed_volume_and_the_scratch_folder_goes_away(tmp_path, monkeypatch):
     monkeypatch.setattr("tempfile.tempdir", str(tmp_path))
     vol = Volume(sphere_field(16))

@@ -97,6 +97,73 @@ def run_isolated(code: str, timeout: float = 3600, guard_gib: float | None = Non
     return result
 
 
+def _children(pid: int) -> list[int]:
+    out = []
+    try:
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{tid}/children") as fh:
+                out += [int(x) for x in fh.read().split()]
+    except OSError:
+        pass
+    return out
+
+
+def _rss_bytes(pid: int) -> int:
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0
+
+
+class TreeMemory:
+    """Peak resident memory of this process plus all its descendants, summed.
+
+    A thread samples ``VmRSS`` of the process tree every ``interval``
+    seconds while the ``with`` block runs (joblib/Dask workers included, which
+    ``ru_maxrss`` reports only one at a time). Shared pages (a file-backed
+    volume mapped by every worker) count once per process, so this is an
+    upper bound of the machine's use.
+    """
+
+    def __init__(self, interval: float = 0.1):
+        self.interval, self.peak = interval, 0
+        self._stop = None
+
+    def sample(self) -> int:
+        todo, total, seen = [os.getpid()], 0, set()
+        while todo:
+            pid = todo.pop()
+            if pid in seen:
+                continue
+            seen.add(pid)
+            total += _rss_bytes(pid)
+            todo += _children(pid)
+        self.peak = max(self.peak, total)
+        return total
+
+    def __enter__(self):
+        import threading
+        self._stop = threading.Event()
+
+        def loop():
+            while not self._stop.wait(self.interval):
+                self.sample()
+
+        self.sample()
+        self._thread = threading.Thread(target=loop, daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+        self.sample()
+
+
 def write_results(name: str, payload: dict, table: str) -> Path:
     """Write ``results/<name>.json`` and ``results/<name>.md``; return the JSON path."""
     RESULTS.mkdir(parents=True, exist_ok=True)

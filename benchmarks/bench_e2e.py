@@ -28,7 +28,7 @@ EPSILON = 2.0
 CHILD = r"""
 import inspect, json, sys, time
 sys.path.insert(0, {bench!r})
-from _common import smooth_field
+from _common import TreeMemory, smooth_field
 import pcsel, pcsel.datasets
 EPSILON = {epsilon!r}
 shape, levels, dense, data = {shape!r}, {levels!r}, {dense!r}, {data!r}
@@ -36,7 +36,7 @@ if data == "smooth":
     vol = smooth_field(tuple(shape))
 else:
     vol = pcsel.datasets.load(data)
-    shape = list(vol.shape)
+    shape = list(vol.data.shape)
 stages = {{}}
 t0 = time.perf_counter()
 def progress(stage, done, total):
@@ -47,7 +47,8 @@ kw = dict(epsilon=EPSILON, levels=levels, dense_points=dense, progress=progress)
 if "cache" in inspect.signature(pcsel.select).parameters:
     kw["cache"] = None
 t = time.perf_counter()
-sel = pcsel.select(vol, **kw)
+with TreeMemory() as mem:  # from here on: the run's own memory, workers included
+    sel = pcsel.select(vol, **kw)
 wall = time.perf_counter() - t
 spans = {{k: round(v[1] - v[0], 2) for k, v in stages.items()}}
 if stages:  # before the first progress report (input) and after the last (baselines, result)
@@ -56,7 +57,8 @@ if stages:  # before the first progress report (input) and after the last (basel
 print(json.dumps(dict(data=data, shape=list(shape), levels=levels, dense_points=dense, wall_s=round(wall, 2),
                       stages=spans,
                       components=len(sel.components), paths=len(sel.paths),
-                      representatives=len(sel.representatives))))
+                      representatives=len(sel.representatives),
+                      tree_peak_mib=round(mem.peak / 2**20, 1))))
 """
 
 
@@ -74,7 +76,8 @@ def run(shape, levels=32, dense=4096, data="smooth") -> dict:
                                       data=data, epsilon=EPSILON), guard_gib=GUARD_GIB)
     except RuntimeError as exc:
         r = dict(data=data, shape=list(shape), levels=levels, dense_points=dense, wall_s=float("nan"), stages={},
-                 components=0, paths=0, representatives=0, peak_rss_mib=float("nan"), error=str(exc)[:300])
+                 components=0, paths=0, representatives=0, peak_rss_mib=float("nan"),
+                 tree_peak_mib=float("nan"), error=str(exc)[:300])
     print(r, flush=True)
     return r
 
@@ -106,23 +109,34 @@ def main() -> None:
         ok = [(x, y) for x, y in zip(xs, ys) if y == y]  # drop failed (NaN) runs
         return fit_exponent(*zip(*ok)) if len(ok) >= 2 else float("nan")
 
-    growth = {
-        "time_vs_voxels": fit([r["shape"][0] * r["shape"][1] * r["shape"][2] for r in size_rows],
-                              [r["wall_s"] for r in size_rows]),
-        "memory_vs_voxels": fit([r["shape"][0] * r["shape"][1] * r["shape"][2] for r in size_rows],
-                                [r["peak_rss_mib"] for r in size_rows]),
-        "time_vs_levels": fit(level_counts, [r["wall_s"] for r in level_rows]),
-        "time_vs_dense_points": fit(dense_counts, [r["wall_s"] for r in dense_rows]),
-    }
-    lines = [f"epsilon {EPSILON} cells, cold, no cache, default jobs.", "",
-             "| data | volume | levels | dense pts | wall s | stages s | peak MiB | comps | reps |",
+    def voxels(rows):
+        return [r["shape"][0] * r["shape"][1] * r["shape"][2] for r in rows]
+
+    growth = {}
+    for name, xs, rows in (("voxels", voxels(size_rows), size_rows), ("levels", level_counts, level_rows),
+                           ("dense_points", dense_counts, dense_rows)):
+        growth[f"time_vs_{name}"] = fit(xs, [r["wall_s"] for r in rows])
+        growth[f"memory_vs_{name}"] = fit(xs, [r.get("tree_peak_mib", float("nan")) for r in rows])
+        for stage in ("surfaces", "sampling", "matching", "refinement"):
+            growth[f"{stage}_time_vs_{name}"] = fit(xs, [r["stages"].get(stage, float("nan")) or float("nan")
+                                                         for r in rows])
+    lines = [f"epsilon {EPSILON} cells, cold, no cache, default jobs. Peak MiB: the largest single "
+             "process over the whole child (building the input included) / the summed RSS of the process "
+             "tree (workers included) while `select` runs.", "",
+             "| data | volume | levels | dense pts | wall s | stages s | peak MiB (process / tree) | comps | reps |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in main_rows + size_rows + level_rows + dense_rows:
         st = ", ".join(f"{k} {v}" for k, v in r["stages"].items()) or f"FAILED: {r.get('error', '')}"
         lines.append(f"| {r.get('data', 'smooth')} | {'x'.join(map(str, r['shape']))} | {r['levels']} | {r['dense_points']} | {r['wall_s']} | "
-                     f"{st} | {r['peak_rss_mib']} | {r['components']} | {r['representatives']} |")
+                     f"{st} | {r['peak_rss_mib']} / {r.get('tree_peak_mib', float('nan'))} | {r['components']} | {r['representatives']} |")
     lines.append("")
-    lines.append("Growth exponents (y ~ x^k): " + ", ".join(f"{k} {v:.2f}" for k, v in growth.items()))
+    lines.append("Growth exponents (y ~ x^k, least squares in log-log):")
+    lines.append("")
+    lines.append("| quantity | vs voxels | vs levels | vs dense points |")
+    lines.append("| --- | --- | --- | --- |")
+    for q in ["time", "memory", "surfaces_time", "sampling_time", "matching_time", "refinement_time"]:
+        lines.append(f"| {q.replace('_', ' ')} | " + " | ".join(
+            f"{growth[f'{q}_vs_{x}']:.2f}" for x in ("voxels", "levels", "dense_points")) + " |")
     write_results("e2e", {"main": main_rows, "sizes": size_rows, "levels": level_rows,
                           "dense": dense_rows, "growth": growth}, "\n".join(lines))
 

@@ -90,7 +90,7 @@ STAGE_VERSIONS: dict[str, int] = {
     "clouds": 1,       # coarse or dense clouds of one level (CSR)
     "table": 1,        # coarse MCF distances between two consecutive levels
     "refinement": 1,   # segments of one path at one epsilon
-    "plan": 1,         # dense transport plan of one refinement window (f, l)
+    "plan": 2,         # transport plan of one refinement window (f, l); 2: stores the gap bound
     "deviation": 1,    # Hausdorff distance of one node to one interpolate
     "baselines": 1,    # contour tree and similarity map of the levels (pcsel.baselines)
 }

@@ -255,7 +255,8 @@ def _plan_encode(plan: TransportPlan) -> tuple[dict, dict]:
         arrays["u"] = plan.u
     if plan.v is not None:
         arrays["v"] = plan.v
-    return arrays, dict(cost=plan.cost, n=plan.n, m=plan.m, method=plan.method, certified=plan.certified)
+    return arrays, dict(cost=plan.cost, n=plan.n, m=plan.m, method=plan.method, certified=plan.certified,
+                        gap=plan.gap)
 
 
 def _plan_decode(entry) -> TransportPlan | None:
@@ -263,7 +264,8 @@ def _plan_decode(entry) -> TransportPlan | None:
         return None
     a, v = entry.arrays, entry.values
     return TransportPlan(a["rows"], a["cols"], a["mass"], float(v["cost"]), int(v["n"]), int(v["m"]),
-                         str(v["method"]), bool(v["certified"]), a.get("u"), a.get("v"))
+                         str(v["method"]), bool(v["certified"]), a.get("u"), a.get("v"),
+                         float(v.get("gap", 0.0)))
 
 
 def _segments_encode(result) -> tuple[dict, dict]:

@@ -420,3 +420,21 @@ def test_notes_of_file_levels_survive_cache_and_processes(tmp_path):
     warm = pcsel.select(folder, jobs=1, cache=tmp_path / "c", **kw)
     two = pcsel.select(folder, jobs=2, **kw)
     assert plain.notes == cold.notes == warm.notes == two.notes
+
+
+def test_cached_sparse_plan_keeps_its_certificate(tmp_path):
+    """A plan read back from the cache carries the solver, the certificate and the gap bound."""
+    from pcsel.pipeline import _plan_decode, _plan_encode
+    from pcsel.transport import transport_plan
+
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(1500, 3))
+    B = rng.normal(size=(1400, 3)) + 0.2
+    plan = transport_plan(A, B, method="sparse")
+    assert plan.method == "sparse" and plan.gap > 0.0
+    cache = check_cache(str(tmp_path / "c"))
+    arrays, values = _plan_encode(plan)
+    cache.store("plan", "k", arrays=arrays, values=values)
+    back = _plan_decode(cache.load("plan", "k"))
+    assert (back.method, back.certified, back.gap, back.cost) == (plan.method, True, plan.gap, plan.cost)
+    assert np.array_equal(back.rows, plan.rows) and np.array_equal(back.mass, plan.mass)

@@ -44,14 +44,16 @@ __all__ = ["TransportPlan", "TransportWarning", "transport_plan", "mcf_distance"
 #: for 50k x 50k and every result code is checked anyway.
 NUM_ITER_MAX = 10**9
 
-#: ``method="auto"`` uses the dense solver up to this many pairs ``n * m``
-#: and the certified sparse solver above. Measured on 2 cores (process CPU
-#: time, sphere vs ellipsoid): 1000 x 1000 dense 0.15 s, sparse 0.30 s;
-#: 1200 x 1200 dense 0.24 s, sparse 0.15 s; 2000 x 2000 dense 0.70 s, sparse
-#: 0.24 s; clouds of unequal sizes alike (1469 x 4096: dense 1.32 s, sparse
-#: 0.55 s), so the size ratio no longer matters (the sparse solver's early
-#: scans used to make one-to-many plans 3x slower than dense).
-AUTO_DENSE_MAX_PAIRS = 1_000 * 1_000
+#: ``method="auto"`` uses the dense solver while the smaller cloud has at
+#: most this many points (and the dense problem fits in memory), the
+#: certified sparse solver above. Below it the sparse solver has no
+#: multiscale guide (see :data:`SPARSE_COARSE`); measured on 2 cores (process
+#: CPU time, sphere vs ellipsoid): 1000 x 1000 dense 0.15 s, sparse 0.30 s;
+#: 312 x 4042 dense 0.29 s, sparse 0.57 s (11 rounds); 1000 x 4096 dense
+#: 0.96 s, sparse 1.36 s; above it sparse wins, unequal sizes too:
+#: 1200 x 1200 dense 0.24 s, sparse 0.15 s; 1469 x 4096 dense 1.33 s, sparse
+#: 0.58 s; 2000 x 2000 dense 0.70 s, sparse 0.24 s.
+AUTO_DENSE_MAX_SIDE = 1_000
 #: Bytes the dense solver needs per pair (cost matrix, plan, simplex arcs);
 #: measured 3.3 GB peak at 10k x 10k.
 DENSE_BYTES_PER_PAIR = 40
@@ -264,8 +266,9 @@ def transport_plan(A, B, *, measure: str = "uniform", seed: int = 0,
         potentials (``O((n + m) k)`` memory); if the certificate is not
         reached it falls back to the dense solver with a
         :class:`TransportWarning` (``method="dense-fallback"`` on the result).
-        ``"auto"`` uses dense up to ``AUTO_DENSE_MAX_PAIRS`` pairs (about
-        1000 x 1000 points), where it is faster, and sparse above.
+        ``"auto"`` uses dense while the smaller cloud has at most
+        ``AUTO_DENSE_MAX_SIDE`` (1000) points, where it is faster, and sparse
+        above.
     warm_start : TransportPlan, optional
         A plan of a similar problem with the same sizes ``n, m`` (e.g. the
         previous step of a refinement, sharing one cloud). Its potentials
@@ -311,7 +314,7 @@ def transport_plan(A, B, *, measure: str = "uniform", seed: int = 0,
         total = max(n, m)
         a, b = a_units / total, b_units / total
     if method == "auto":
-        dense = n * m <= AUTO_DENSE_MAX_PAIRS or not _sparse_mcf.available()
+        dense = min(n, m) <= AUTO_DENSE_MAX_SIDE and _dense_fits(n, m) or not _sparse_mcf.available()
         method = "dense" if dense else "sparse"
     if method == "sparse" and not _sparse_mcf.available():
         raise SolverError("method='sparse' needs POT >= 0.9.6 (sparse network simplex): "

@@ -331,7 +331,7 @@ def test_solver_fallback_during_a_run_is_reported_in_the_results(monkeypatch):
         return replace(real(*a, **k), certified=False)
 
     monkeypatch.setattr(_sparse_mcf, "solve_sparse", uncertified)
-    monkeypatch.setattr(transport, "AUTO_DENSE_MAX_PAIRS", 0)  # every plan goes to the sparse solver
+    monkeypatch.setattr(transport, "AUTO_DENSE_MAX_SIDE", 0)  # every plan goes to the sparse solver
     with pytest.warns(transport.TransportWarning):
         sel = pcsel.select(sphere_field(16), isovalues=[3, 4, 5, 6], epsilon=3, **FAST)
     note = [n for n in sel.notes if "dense-fallback" in n]

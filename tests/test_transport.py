@@ -245,14 +245,17 @@ def test_auto_picks_dense_small_and_sparse_large(monkeypatch):
     rng = np.random.default_rng(13)
     A, B = sphere(300, rng), ellipsoid(300, rng)
     assert transport_plan(A, B).method == "dense"
-    monkeypatch.setattr(transport, "AUTO_DENSE_MAX_PAIRS", 100)
+    monkeypatch.setattr(transport, "AUTO_DENSE_MAX_SIDE", 100)
     plan = transport_plan(A, B)
     assert plan.method == "sparse" and plan.certified
-    # clouds of unequal sizes follow the same rule
+    # the smaller cloud decides, whatever the other's size
     C = ellipsoid(450, rng)
-    assert transport_plan(A, C).method == "sparse"
-    monkeypatch.setattr(transport, "AUTO_DENSE_MAX_PAIRS", 300 * 450)
+    monkeypatch.setattr(transport, "AUTO_DENSE_MAX_SIDE", 300)
     assert transport_plan(A, C).method == "dense"
+    assert transport_plan(C[:301], C).method == "sparse"
+    # ... unless the dense problem would not fit in memory
+    monkeypatch.setattr(transport, "_available_memory", lambda: 1000)
+    assert transport_plan(A, C).method == "sparse"
 
 
 def test_bad_parameters():

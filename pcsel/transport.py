@@ -58,7 +58,9 @@ AUTO_DENSE_MAX_SIDE = 1_000
 #: measured 3.3 GB peak at 10k x 10k.
 DENSE_BYTES_PER_PAIR = 40
 #: Sparse solve-and-certify rounds before falling back to the dense solver.
-MAX_ROUNDS = 12
+#: Later rounds are cheap (warm re-solves, scans proven mostly by kept
+#: cell-pair bounds); unguided one-to-many problems were seen to need 11-12.
+MAX_ROUNDS = 30
 #: Nearest neighbours per point (raw and centred clouds, both ways) in the
 #: sparse solver's first candidate graph.
 SPARSE_K = 1

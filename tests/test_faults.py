@@ -296,19 +296,23 @@ def test_solver_iteration_limit_is_an_error_never_a_warning(tmp_path, monkeypatc
     assert "Traceback" not in r.output and not (tmp_path / "o").exists()
 
 
-def test_uncertified_sparse_plan_is_retried_dense_and_marked(monkeypatch):
-    from pcsel import _sparse_mcf, transport
+@pytest.fixture
+def uncertified_sparse(monkeypatch):
+    """The sparse solver's plans come back uncertified (its real plans, flag cleared)."""
+    from dataclasses import replace
+
+    from pcsel import _sparse_mcf
 
     if not _sparse_mcf.available():
         pytest.skip("POT without the sparse network simplex")
     real = _sparse_mcf.solve_sparse
+    monkeypatch.setattr(_sparse_mcf, "solve_sparse", lambda *a, **k: replace(real(*a, **k), certified=False))
+    return monkeypatch
 
-    def uncertified(*a, **k):
-        from dataclasses import replace
 
-        return replace(real(*a, **k), certified=False)
+def test_uncertified_sparse_plan_is_retried_dense_and_marked(uncertified_sparse):
+    from pcsel import transport
 
-    monkeypatch.setattr(_sparse_mcf, "solve_sparse", uncertified)
     rng = np.random.default_rng(0)
     A, B = rng.random((300, 3)), rng.random((300, 3)) + 0.2
     with pytest.warns(transport.TransportWarning):
@@ -318,19 +322,10 @@ def test_uncertified_sparse_plan_is_retried_dense_and_marked(monkeypatch):
     assert plan.cost == pytest.approx(exact.cost, rel=1e-12)
 
 
-def test_solver_fallback_during_a_run_is_reported_in_the_results(monkeypatch):
-    from pcsel import _sparse_mcf, transport
+def test_solver_fallback_during_a_run_is_reported_in_the_results(uncertified_sparse):
+    from pcsel import transport
 
-    if not _sparse_mcf.available():
-        pytest.skip("POT without the sparse network simplex")
-    real = _sparse_mcf.solve_sparse
-
-    def uncertified(*a, **k):
-        from dataclasses import replace
-
-        return replace(real(*a, **k), certified=False)
-
-    monkeypatch.setattr(_sparse_mcf, "solve_sparse", uncertified)
+    monkeypatch = uncertified_sparse
     monkeypatch.setattr(transport, "AUTO_DENSE_MAX_SIDE", 0)  # every plan goes to the sparse solver
     with pytest.warns(transport.TransportWarning):
         sel = pcsel.select(sphere_field(16), isovalues=[3, 4, 5, 6], epsilon=3, **FAST)

@@ -56,7 +56,7 @@ try:  # the sparse network simplex; public in POT >= 0.9.6 as ot.emd on COO inpu
 except ImportError:  # pragma: no cover - older POT: transport.py uses dense only
     emd_c_sparse = None
 
-__all__ = ["SparseSolution", "solve_sparse", "available"]
+__all__ = ["SparseSolution", "solve_sparse", "available", "guide_floor"]
 
 #: Iteration cap of the network simplex (every result code is checked).
 NUM_ITER_MAX = 10**9
@@ -99,6 +99,11 @@ class SparseSolution:
 def available() -> bool:
     """True when the installed POT has the sparse network simplex."""
     return emd_c_sparse is not None
+
+
+def guide_floor(coarse: int, factor: int) -> int:
+    """:func:`solve_sparse` follows a coarse plan (multiscale) when both clouds have more points."""
+    return factor * coarse // 2
 
 
 def _unique(x: np.ndarray) -> np.ndarray:
@@ -697,7 +702,7 @@ def solve_sparse(A: np.ndarray, B: np.ndarray, a: np.ndarray, b: np.ndarray,
     _t = time.perf_counter()
     guide = None
     u0, v0 = warm_u, warm_v
-    if coarse and min(n, m) > factor * coarse // 2:
+    if coarse and min(n, m) > guide_floor(coarse, factor):
         # (the lifted coarse potentials are returned too, but measured: as a warm
         # start of the first solve they make it ~1.5x slower, so they are not used)
         *guide, _, _ = _coarse_solution(A, B, a_units, b_units, k, coarse, factor, k_guide)

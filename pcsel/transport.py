@@ -44,16 +44,6 @@ __all__ = ["TransportPlan", "TransportWarning", "transport_plan", "mcf_distance"
 #: for 50k x 50k and every result code is checked anyway.
 NUM_ITER_MAX = 10**9
 
-#: ``method="auto"`` uses the dense solver while the smaller cloud has at
-#: most this many points (and the dense problem fits in memory), the
-#: certified sparse solver above. Below it the sparse solver has no
-#: multiscale guide (see :data:`SPARSE_COARSE`); measured on 2 cores (process
-#: CPU time, sphere vs ellipsoid): 1000 x 1000 dense 0.15 s, sparse 0.30 s;
-#: 312 x 4042 dense 0.29 s, sparse 0.57 s (11 rounds); 1000 x 4096 dense
-#: 0.96 s, sparse 1.36 s; above it sparse wins, unequal sizes too:
-#: 1200 x 1200 dense 0.24 s, sparse 0.15 s; 1469 x 4096 dense 1.33 s, sparse
-#: 0.58 s; 2000 x 2000 dense 0.70 s, sparse 0.24 s.
-AUTO_DENSE_MAX_SIDE = 1_000
 #: Bytes the dense solver needs per pair (cost matrix, plan, simplex arcs);
 #: measured 3.3 GB peak at 10k x 10k.
 DENSE_BYTES_PER_PAIR = 40
@@ -68,6 +58,17 @@ SPARSE_K = 1
 SPARSE_COARSE = 500
 #: Size ratio between consecutive levels of the multiscale guide.
 SPARSE_FACTOR = 4
+#: ``method="auto"`` uses the dense solver while the smaller cloud has at
+#: most this many points (and the dense problem fits in memory), the
+#: certified sparse solver above: exactly where the sparse solver's
+#: multiscale guide starts (:func:`pcsel._sparse_mcf.guide_floor`), since without
+#: it the sparse solver is slower. Measured on 2 cores (process CPU time,
+#: sphere vs ellipsoid): 1000 x 1000 dense 0.15 s, sparse 0.30 s;
+#: 312 x 4042 dense 0.29 s, sparse 0.57 s (11 rounds); 1000 x 4096 dense
+#: 0.96 s, sparse 1.36 s; above it sparse wins, unequal sizes too:
+#: 1200 x 1200 dense 0.24 s, sparse 0.15 s; 1469 x 4096 dense 1.33 s, sparse
+#: 0.58 s; 2000 x 2000 dense 0.70 s, sparse 0.24 s.
+AUTO_DENSE_MAX_SIDE = _sparse_mcf.guide_floor(SPARSE_COARSE, SPARSE_FACTOR)  # 1000
 
 _METHODS = ("auto", "dense", "sparse")
 

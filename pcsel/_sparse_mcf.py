@@ -503,7 +503,6 @@ class Certificate:
                 vj.append(j[bad])
                 vr.append(r[bad])
             p0 = p1
-        self.evaluated += int(cnt.sum())
         if not vi:
             return mins, None
         return mins, (np.concatenate(vi), np.concatenate(vj), np.concatenate(vr))
@@ -540,7 +539,6 @@ class Certificate:
         results, _, vi, vj = _scan_parallel(work, chunks, self.threads)
         vr = [x for r in results for x in r[3]]
         mins = np.concatenate([x for r in results for x in r[4]]) if keys.size else np.empty(0)
-        self.evaluated += int((self.sa[I] * self.sb[K]).sum())
         if not vi:
             return mins, None
         return mins, (np.concatenate(vi), np.concatenate(vj), np.concatenate(vr))
@@ -569,20 +567,18 @@ class Certificate:
         f = np.maximum.reduceat(self.db + v_s, self.cb.start[:-1])
         scale = float(np.abs(u).max()) + float(np.abs(v).max()) + 1.0
         margin = 1e-12 * scale  # rounding of the bounds; evaluated pairs below it
+        ncb = self.sb.size
         dL = None
         if self.u is not None:
             c = float(np.median(u - self.u))  # duals are defined up to u + c, v - c
             du = np.maximum.reduceat(u_s - c - self.u[self.ca.order], self.ca.start[:-1])
             dv = np.maximum.reduceat(v_s + c - self.v[self.cb.order], self.cb.start[:-1])
-            ncb = self.sb.size
             # plus the rounding of the aligned differences
             dL = du[self.kept // ncb] + dv[self.kept % ncb] + 4e-16 * (scale + abs(c))
-        self.evaluated = 0
         near, rest, rest_L = self._near(e, f, margin, dL)
-        ncb = self.sb.size
-        pairs = int((self.sa[near // ncb] * self.sb[near % ncb]).sum())
+        self.evaluated = int((self.sa[near // ncb] * self.sb[near % ncb]).sum())
         rows_hit = max(int(_unique(near // ncb).size), 1)
-        dense = pairs > self.DENSE_PER_CELL * rows_hit  # many pairs per A-cell: cdist blocks
+        dense = self.evaluated > self.DENSE_PER_CELL * rows_hit  # many pairs per A-cell: cdist blocks
         evaluate = self._evaluate_blocks if dense else self._evaluate
         mins, bad = evaluate(near, u_s, v_s, tol)
         keys = np.concatenate((near, rest))

@@ -617,6 +617,17 @@ def _network_simplex(a, b, rows, cols, cost, u0, v0):
             np.asarray(v, dtype=np.float64), int(code))
 
 
+def _balanced(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The same potentials, shifted (``u + c, v - c``) to equal means.
+
+    Duals are defined up to that constant, and the network simplex sometimes
+    returns them offset by thousands (seen: 8008 on clouds of extent 3),
+    which would inflate every tolerance derived from their size.
+    """
+    c = 0.5 * (float(v.mean()) - float(u.mean()))
+    return u + c, v - c
+
+
 def _in_sorted(keys: np.ndarray, sorted_keys: np.ndarray) -> np.ndarray:
     """Boolean mask: which ``keys`` occur in the sorted array ``sorted_keys``."""
     if sorted_keys.size == 0:
@@ -719,6 +730,7 @@ def solve_sparse(A: np.ndarray, B: np.ndarray, a: np.ndarray, b: np.ndarray,
         _t1 = time.perf_counter()
         if code != 1:  # the graph holds a feasible plan, so anything else is a failure
             break
+        u, v = _balanced(u, v)
         scale = extent + float(np.abs(u).max()) + float(np.abs(v).max())
         tol = REL_TOL * scale if tol is None else tol
         # every scan is a proof over all pairs (kept cell-pair bounds make the

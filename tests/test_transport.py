@@ -78,6 +78,40 @@ def test_sparse_coarse_guided_path():
     check_plan(sparse, A, B, *uniform(len(A), len(B)))
 
 
+def test_offset_potentials_do_not_loosen_the_certificate(monkeypatch):
+    """A solve returning its duals shifted by thousands (u + c, v - c) changes nothing.
+
+    The network simplex was seen to do so (c ~ 8000 on clouds of extent 3).
+    The certificate's tolerances scale with the potentials' size, so unless
+    they are re-centred they grow 1000x: seen, a -1.6e-7 violation let
+    through the scan and a failed certificate (dense fallback) at 5000 points,
+    or a certificate 1000x looser than promised.
+    """
+    rng = np.random.default_rng(29)
+    A, B = sphere(2500, rng), ellipsoid(2300, rng)
+    real = _sparse_mcf._network_simplex
+    seen = []
+
+    def offset_first(a, b, rows, cols, cost, u0, v0):
+        if u0 is not None:  # warm starts are handed over re-centred, as POT mostly returns them
+            c = 0.5 * (v0.mean() - u0.mean())
+            u0, v0 = u0 + c, v0 - c
+        fs, ft, fv, u, v, code = real(a, b, rows, cols, cost, u0, v0)
+        seen.append(rows.size)
+        if len(seen) == 1:
+            u, v = u + 8000.0, v - 8000.0
+        return fs, ft, fv, u, v, code
+
+    monkeypatch.setattr(_sparse_mcf, "_network_simplex", offset_first)
+    monkeypatch.setattr(transport, "SPARSE_COARSE", 10**6)  # one level: the first call is ours
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", TransportWarning)
+        plan = transport_plan(A, B, method="sparse")
+    assert plan.certified and len(seen) > 1
+    assert plan.cost == pytest.approx(transport_plan(A, B, method="dense").cost, rel=REL)
+    assert np.abs(plan.u).max() < 100 and 0.0 <= plan.gap <= 1e-9 * plan.cost
+
+
 @pytest.mark.parametrize("method", ["dense", "sparse"])
 def test_translation_costs_its_length(method):
     rng = np.random.default_rng(3)

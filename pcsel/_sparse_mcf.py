@@ -9,10 +9,10 @@ motion of the clouds is removed. The solver therefore
    neighbours both ways, on the raw and on the mean-centred clouds; the
    ``k_guide`` nearest neighbours of every point moved as its cell moves in
    the exact plan of a ``factor`` times smaller coarsening (multiscale: the
-   coarse problem is solved by this same function, recursively, down to
-   ``coarse`` points solved densely); and the support of a north-west-corner
-   plan along the clouds' principal axis (a feasible plan, so the sparse
-   problem always has a solution);
+   coarse problem is solved by this same function, recursively, and
+   densely once it is too small to be guided itself); and the support of a
+   north-west-corner plan along the clouds' principal axis (a feasible plan,
+   so the sparse problem always has a solution);
 2. solves the sparse problem exactly with POT's network simplex
    (``emd_c_sparse``, warm-started from the previous round's potentials);
 3. proves optimality over *all* ``n * m`` pairs: with the sparse duals
@@ -169,8 +169,10 @@ def _coarse_solution(A: np.ndarray, B: np.ndarray, a_units: np.ndarray, b_units:
     Each cloud is reduced to a seeded random subset, ``factor`` times smaller
     but not below ``coarse`` points, whose points carry the (integer) mass of
     their Voronoi cells, so the coarse problem is balanced exactly. It is
-    solved densely at the base size and, above it, by :func:`solve_sparse`
-    (itself multiscale). Returns the coarse plan's source and target cells
+    solved densely while it is too small to be guided itself (at most
+    :func:`guide_floor` points; measured at 10k points: the 625-point base
+    dense rather than sparse and unguided, 0.1 s less), and above by
+    :func:`solve_sparse` (itself multiscale). Returns the coarse plan's source and target cells
     ``I, J``, the displacement ``B_c[J] - A_c[I]`` of each entry, the fine
     points' cells and the coarse potentials lifted to the fine points.
     """
@@ -187,7 +189,7 @@ def _coarse_solution(A: np.ndarray, B: np.ndarray, a_units: np.ndarray, b_units:
     ub = np.bincount(cell_b, weights=b_units, minlength=ib.size).round().astype(np.int64)
     total = float(ua.sum())
     wa, wb = ua / total, ub / total
-    if min(ia.size, ib.size) <= coarse:
+    if min(ia.size, ib.size) <= guide_floor(coarse, factor):  # too small to be guided: dense
         G, log = ot.emd(wa, wb, cdist(A[ia], B[ib]), numItermax=NUM_ITER_MAX, log=True)
         I, J = np.nonzero(G > 0)
         uc, vc = np.asarray(log["u"]), np.asarray(log["v"])

@@ -1,0 +1,161 @@
+"""Exact assignment on a sparse graph by the primal-dual method (shortest augmenting paths).
+
+Private worker of :mod:`pcsel._sparse_mcf`. Two clouds of equal size with
+uniform masses make an assignment problem: a perfect matching of rows to
+columns on the candidate edges ``(i, j)``, of least total cost. The method
+keeps
+
+* dual potentials ``u, v`` with every reduced cost ``c_ij - u_i - v_j >= 0``
+  on the edges (dual feasibility), and
+* a matching that uses only *tight* edges (reduced cost 0: complementary
+  slackness),
+
+and grows the matching until it is perfect, which makes it optimal (its cost
+equals the dual objective). One iteration:
+
+1. one multi-source Dijkstra (``scipy.sparse.csgraph``, C speed) from every
+   free row over the residual graph, with reduced costs as lengths, stopped
+   at a distance ``limit`` (see :data:`LIMIT_FACTOR`). A matched row is merged
+   into its column (the only way into it is the zero-length backward arc
+   from that column), so the nodes are the columns plus the free rows;
+2. a dual update by the capped distances ``pi = min(d, L)``: ``v += pi`` on
+   columns, ``u -= pi`` on their rows. Any cap keeps every reduced cost
+   non-negative (``min(d, L)`` is a feasible potential itself) and makes every
+   shortest path tight;
+3. one augmentation per search tree, along the shortest path to its nearest
+   free column. The trees of a multi-source search are disjoint, so are the
+   paths; they are shifted all at once.
+
+Why, next to POT's network simplex: that one starts from an artificial basis
+whatever it is given, while this method starts from any feasible potentials
+-- here the c-transform of the coarse plan's potentials on the first graph.
+Measured (2 shared cores, sphere vs ellipsoid, first graph of the multiscale
+solve): 10k x 10k points, 148k edges: POT ``emd_c_sparse`` 1.3 s, this 0.6 s
+(about 70 iterations of 4 ms Dijkstra plus 4 ms NumPy); 20k x 20k: 7.8 s
+against 1.7 s. The same optimum. It does not pay for unequal sizes (integer
+masses): the general transport version of the same method took 10.6 s on
+4096 x 3000 points where the network simplex takes 0.46 s (small path
+capacities: 2700 iterations), so it is not kept.
+
+Floating point: edges with reduced cost ``<= tau`` count as tight; lengths
+are clamped to the smallest positive double (scipy drops explicit zeros from
+graphs). Each update keeps a reduced cost within rounding of ``max(rc, 0)``,
+so the errors do not accumulate over iterations.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import dijkstra
+
+__all__ = ["assignment"]
+
+#: Smallest positive length (a zero would be read as "no arc").
+_TINY = 5e-324
+#: Distances at or beyond this are "not reached".
+_FAR = 1e299
+#: The next Dijkstra stops at this multiple of the farthest distance at which
+#: a path was augmented; a too short limit costs one more, unlimited, search
+#: (measured at 10k points: 0.60 s at 1.5, 0.62 s at 3, 0.71 s unlimited).
+LIMIT_FACTOR = 1.5
+
+
+def assignment(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, v: np.ndarray, *,
+               tau: float = 0.0, max_iter: int = 1_000_000,
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Optimal perfect matching on the edges ``(rows, cols)`` of an ``n x n`` problem.
+
+    Parameters
+    ----------
+    rows, cols : (E,) int64 ndarray
+        Edges, sorted by row (then column); every row and column has one,
+        and the edges must hold a perfect matching.
+    cost : (E,) float64 ndarray
+    v : (n,) float64 ndarray
+        Column potentials to start from (any: the row potentials are made
+        feasible from them); the closer to optimal, the fewer iterations.
+    tau : float
+        Reduced costs up to ``tau`` count as zero (rounding).
+
+    Returns
+    -------
+    match : (n,) int64 ndarray
+        The column of every row.
+    u, v : (n,) float64 ndarray
+        Potentials: ``c - u - v >= -tau`` on every edge, ``<= tau`` on the
+        matching.
+    iterations : int
+
+    Raises
+    ------
+    RuntimeError
+        When no augmenting path exists (the edges hold no perfect matching)
+        or after ``max_iter`` iterations.
+    """
+    n = v.size
+    E = rows.size
+    indptr = np.searchsorted(rows, np.arange(n + 1))
+    if np.any(np.diff(indptr) == 0) or np.bincount(cols, minlength=n).min() == 0:
+        raise ValueError("every row and column needs an edge")
+    v = np.array(v, dtype=np.float64)
+    u = np.minimum.reduceat(cost - v[cols], indptr[:-1])
+    rc = cost - u[rows] - v[cols]
+    match_col = np.full(n, -1, dtype=np.int64)  # row -> its column
+    match_row = np.full(n, -1, dtype=np.int64)  # column -> its row
+    indptr32 = indptr.astype(np.int32)
+    length = np.empty(E)
+    limit = np.inf
+    for it in range(max_iter):
+        free_cols = np.flatnonzero(match_row < 0)
+        if free_cols.size == 0:
+            return match_col, u, v, it
+        # nodes 0..n-1: the rows, a matched one merged with its column; nodes
+        # n..n+F-1: the free columns. Row i's edge (i, j) is an arc from node
+        # i to the node holding column j, so the arcs keep the rows' layout.
+        node_of_col = match_row.copy()
+        node_of_col[free_cols] = n + np.arange(free_cols.size)
+        np.maximum(rc, _TINY, out=length)
+        N = n + free_cols.size
+        G = sp.csr_array((length, node_of_col[cols].astype(np.int32),
+                          np.concatenate((indptr32, np.full(free_cols.size, E, dtype=np.int32)))),
+                         shape=(N, N))
+        free_rows = np.flatnonzero(match_col < 0)
+        d, pred, root = dijkstra(G, directed=True, indices=free_rows, min_only=True,
+                                 limit=limit, return_predecessors=True)
+        d_sink = d[n:]
+        reached = d < _FAR
+        sinks = np.flatnonzero(reached[n:])
+        if sinks.size == 0:
+            if not np.isfinite(limit):
+                raise RuntimeError("no augmenting path: the edges hold no perfect matching")
+            limit = np.inf  # an unlimited search always finds one
+            continue
+        L = limit if np.isfinite(limit) else float(d[reached].max())
+        pi = np.where(reached, np.minimum(d, L), L)
+        # a row's node distance is its column's (free rows: 0, the sources)
+        u -= pi[:n]
+        matched = match_row >= 0
+        v[matched] += pi[match_row[matched]]
+        v[free_cols] += pi[n:]
+        # potentials are defined up to (u + c, v - c): without this shift the
+        # caps pile up (seen: |u| ~ 8000 after 70 iterations) and cost precision
+        shift = 0.5 * (float(v.mean()) - float(u.mean()))
+        u += shift
+        v -= shift
+        rc = cost - u[rows] - v[cols]
+        # one path per search tree (per free row), to its nearest free column
+        order = np.lexsort((d_sink[sinks], root[n + sinks]))
+        tree = root[n + sinks[order]]
+        ends = sinks[order[np.r_[True, tree[1:] != tree[:-1]]]]
+        far = float(d_sink[ends].max())
+        node, col = n + ends, free_cols[ends]
+        while node.size:  # shift every path's matching one edge towards its free row
+            row = pred[node]
+            held = match_col[row]
+            match_col[row] = col
+            match_row[col] = row
+            go = held >= 0
+            node, col = row[go], held[go]
+        limit = LIMIT_FACTOR * far if far > tau else np.inf
+    raise RuntimeError(f"no optimal matching after {max_iter} iterations")

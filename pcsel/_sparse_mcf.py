@@ -13,8 +13,13 @@ motion of the clouds is removed. The solver therefore
    densely once it is too small to be guided itself); and the support of a
    north-west-corner plan along the clouds' principal axis (a feasible plan,
    so the sparse problem always has a solution);
-2. solves the sparse problem exactly with POT's network simplex
-   (``emd_c_sparse``, warm-started from the previous round's potentials);
+2. solves the sparse problem exactly: an assignment problem (equal sizes,
+   unit masses) of at least ``PRIMAL_DUAL_MIN`` points first by the
+   primal-dual method of :mod:`pcsel._primal_dual`, started from the coarse
+   plan's potentials; everything else, and every later round, by POT's
+   network simplex (``emd_c_sparse``, warm-started from the previous round's
+   potentials, which it needs: cold, the later rounds took 1.7 s each
+   instead of 0.05-0.5 s at 10k points);
 3. proves optimality over *all* ``n * m`` pairs: with the sparse duals
    ``u, v``, every reduced cost ``|a_i - b_j| - u_i - v_j`` must be
    ``>= -tol``, evaluated over k-d tree cells with triangle-inequality
@@ -31,13 +36,19 @@ bound on the plan's distance to the optimum (weak duality,
 :func:`duality_gap_bound`): ``eps * total mass`` plus the primal-dual
 residual, ``eps`` the largest violation over all pairs.
 
-Measured (2 shared cores, 10k points): the network simplex dominates (2.2 s
-of 3.6 s; its first, cold solve alone 1.3 s); Euclidean (W1) plans are
-degenerate, so a coarse plan predicts only 60-85 % of the fine support and
-the certificate takes 5-6 rounds (scans: 0.25 s for the first, 0.05-0.1 s
-for the later ones with the kept bounds, 0.22 s each without). Warm-starting the first
-solve with lifted coarse potentials, or with a previous window's source
-potentials, made it slower, not faster.
+Measured (2 shared cores, 10k x 10k points, sphere vs ellipsoid; a whole
+certified solve 2.5-2.6 s): setup 0.6 s (of it the 2500-point coarse level
+0.45 s), the first solve 0.5 s (primal-dual; the network simplex took 1.3-1.5 s
+on the same graph), the four later solves 0.8 s, the five scans 0.55 s.
+Euclidean (W1) plans are degenerate, so the coarse plan predicts only about
+60 % of the fine support (the first graph's optimum is 0.15 % above the true
+one) and the certificate takes 5-6 rounds (scans: 0.25 s for the first,
+0.05-0.15 s for the later ones with the kept bounds, 0.22 s each without).
+Tried and not faster: a denser first graph (fewer rounds, slower first
+solve), graphs of whole coarse-cell blocks, a strictly convex perturbation
+of the coarse cost, local pricing around the plan instead of the first scan,
+the primal-dual method in the later rounds too (its restarts after the graph
+grows are nearly cold), a partial first solve.
 """
 
 from __future__ import annotations
@@ -50,6 +61,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
+
+from . import _primal_dual
 
 try:  # the sparse network simplex; public in POT >= 0.9.6 as ot.emd on COO input
     from ot.lp.emd_wrap import emd_c_sparse
@@ -74,6 +87,17 @@ REL_TOL = 1e-11
 #: -2.2e-10 at 20k points, scale ~8, i.e. 3e-11 relative). The resulting
 #: optimality gap is bounded and reported (``SparseSolution.gap``).
 ROUND_REL = 1e-9
+#: Reduced costs up to this times the clouds' extent count as zero (tight) in
+#: the primal-dual solve (rounding of potentials summed over many updates).
+TIGHT_REL = 1e-13
+#: Assignment problems (equal sizes, unit masses) from this many points per
+#: cloud are solved first by the primal-dual method of :mod:`pcsel._primal_dual`,
+#: then warm by the network simplex. Measured (whole certified solve, process
+#: CPU time, median of 3 sphere-vs-ellipsoid pairs, 2 shared cores): 2500
+#: points 0.41 s either way, 3000 0.51 s against 0.53 s, 4096 0.83 s against
+#: 0.85 s, 5000 1.03 s against 1.19 s, 6000 1.37 s against 1.62 s; 10k
+#: (wall) 2.5 s against 3.5 s.
+PRIMAL_DUAL_MIN = 3000
 #: Points per cell (k-d tree leaf) of the pruned certificate.
 CELL_SIZE = 16
 
@@ -630,6 +654,13 @@ def _balanced(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return u + c, v - c
 
 
+def _column_min(values: np.ndarray, cols: np.ndarray, m: int) -> np.ndarray:
+    """Minimum of ``values`` per column (every column has an edge)."""
+    order = np.argsort(cols, kind="stable")
+    starts = np.searchsorted(cols[order], np.arange(m))
+    return np.minimum.reduceat(values[order], starts)
+
+
 def _in_sorted(keys: np.ndarray, sorted_keys: np.ndarray) -> np.ndarray:
     """Boolean mask: which ``keys`` occur in the sorted array ``sorted_keys``."""
     if sorted_keys.size == 0:
@@ -695,7 +726,7 @@ def solve_sparse(A: np.ndarray, B: np.ndarray, a: np.ndarray, b: np.ndarray,
     the clouds' extent plus the largest potentials), every pair outside the
     candidate graph must have reduced cost ``>= -tol``; violators are added
     and the graph is solved again (warm). Pairs already *in* the graph were
-    priced by the network simplex itself, so a small negative reduced cost
+    priced by the solver itself, so a small negative reduced cost
     there is floating-point rounding of its potentials, not a missed
     improvement; re-adding them would change nothing (the stall seen at 20k
     points). They are accepted down to ``-ROUND_REL * scale``. The reported
@@ -709,16 +740,19 @@ def solve_sparse(A: np.ndarray, B: np.ndarray, a: np.ndarray, b: np.ndarray,
     extent = max(float(np.linalg.norm(hi - lo)), 1e-300)
     log: list[dict] = []
     _t = time.perf_counter()
-    guide = None
+    guide = u_lift = None
     u0, v0 = warm_u, warm_v
     if coarse and min(n, m) > guide_floor(coarse, factor):
-        # (the lifted coarse potentials are returned too, but measured: as a warm
-        # start of the first solve they make it ~1.5x slower, so they are not used)
-        *guide, _, _ = _coarse_solution(A, B, a_units, b_units, k, coarse, factor, k_guide)
+        *guide, u_lift, _ = _coarse_solution(A, B, a_units, b_units, k, coarse, factor, k_guide)
     rows, cols = candidate_edges(A, B, a_units, b_units, k, warm_support, guide, k_guide)
     cost = _pair_cost(A, B, rows, cols)
     cert = Certificate(A, B, make_cells(A), make_cells(B))
-    log.append({"setup_s": time.perf_counter() - _t, "edges": int(rows.size)})
+    # an assignment problem large enough is solved first by the primal-dual
+    # method, from the c-transform of the given or the coarse potentials
+    matching = (n == m and n >= PRIMAL_DUAL_MIN and guide is not None
+                and np.all(a_units == 1) and np.all(b_units == 1))
+    log.append({"setup_s": time.perf_counter() - _t, "edges": int(rows.size),
+                "first_solver": "primal-dual" if matching else "network simplex"})
     worst = -np.inf
     empty = np.empty(0, dtype=np.int64)
     fs, ft, fv, u, v = empty, empty, np.empty(0), np.zeros(n), np.zeros(m)
@@ -728,10 +762,20 @@ def solve_sparse(A: np.ndarray, B: np.ndarray, a: np.ndarray, b: np.ndarray,
     tol = None
     for rnd in range(1, max_rounds + 1):
         _t0 = time.perf_counter()
-        fs, ft, fv, u, v, code = _network_simplex(a, b, rows, cols, cost, u0, v0)
+        if rnd == 1 and matching:
+            if v0 is None:
+                v0 = _column_min(cost - (u_lift if u0 is None else u0)[rows], cols, m)
+            try:
+                match, u, v, _ = _primal_dual.assignment(rows, cols, cost, v0,
+                                                         tau=TIGHT_REL * extent)
+            except RuntimeError:  # pragma: no cover - the graph holds a perfect matching
+                break
+            fs, ft, fv = np.arange(n), match, np.full(n, a[0])
+        else:
+            fs, ft, fv, u, v, code = _network_simplex(a, b, rows, cols, cost, u0, v0)
+            if code != 1:  # the graph holds a feasible plan, so anything else is a failure
+                break
         _t1 = time.perf_counter()
-        if code != 1:  # the graph holds a feasible plan, so anything else is a failure
-            break
         u, v = _balanced(u, v)
         scale = extent + float(np.abs(u).max()) + float(np.abs(v).max())
         tol = REL_TOL * scale if tol is None else tol

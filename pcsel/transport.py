@@ -52,8 +52,11 @@ DENSE_BYTES_PER_PAIR = 40
 #: cell-pair bounds); unguided one-to-many problems were seen to need 11-12.
 MAX_ROUNDS = 30
 #: Nearest neighbours per point (raw and centred clouds, both ways) in the
-#: sparse solver's first candidate graph.
-SPARSE_K = 1
+#: sparse solver's first candidate graph. Measured (process CPU time): 2
+#: against 1 is 2.5 s against 2.75 s at 10k x 10k points and the same
+#: (4.94 s against 4.99 s summed) on six pipeline-sized problems of
+#: 1469-6000 points; 3 is slower again (2.76 s at 10k).
+SPARSE_K = 2
 #: Points per cloud of the coarsest (dense) problem of the multiscale guide.
 SPARSE_COARSE = 500
 #: Size ratio between consecutive levels of the multiscale guide.

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.distance import cdist
 
-from pcsel import _sparse_mcf, transport
+from pcsel import _primal_dual, _sparse_mcf, transport
 from pcsel.errors import ParameterError, SolverError
 from pcsel.transport import TransportPlan, TransportWarning, mcf_distance, transport_plan
 
@@ -76,6 +76,45 @@ def test_sparse_coarse_guided_path():
     assert sparse.certified and sparse.method == "sparse"
     assert sparse.cost == pytest.approx(dense.cost, rel=REL)
     check_plan(sparse, A, B, *uniform(len(A), len(B)))
+
+
+@pytest.mark.parametrize("name", ["sphere-ellipsoid", "gaussians", "far-apart"])
+def test_assignment_starts_with_the_primal_dual_solver(monkeypatch, name):
+    """Equal sizes, uniform masses: the first solve is primal-dual, the optimum the dense one."""
+    monkeypatch.setattr(_sparse_mcf, "PRIMAL_DUAL_MIN", 1100)
+    rng = np.random.default_rng(zlib.crc32(name.encode()) + 1)
+    A, B = {"sphere-ellipsoid": lambda: (sphere(1200, rng), ellipsoid(1200, rng)),
+            "gaussians": lambda: (rng.normal(size=(1200, 3)), 1.1 * rng.normal(size=(1200, 3))),
+            "far-apart": lambda: (sphere(1200, rng), sphere(1200, rng) + [5.0, 0.0, 0.0])}[name]()
+    calls = []
+    real = _primal_dual.assignment
+
+    def spy(*args, **kw):
+        calls.append(args[0].size)
+        return real(*args, **kw)
+
+    monkeypatch.setattr(_primal_dual, "assignment", spy)
+    sparse = transport_plan(A, B, method="sparse")
+    assert len(calls) == 1  # the first round only; the later ones warm in the network simplex
+    assert sparse.certified and sparse.method == "sparse"
+    dense = transport_plan(A, B, method="dense")
+    assert sparse.cost == pytest.approx(dense.cost, rel=REL)
+    check_plan(sparse, A, B, *uniform(1200, 1200))
+    R = cdist(A, B) - sparse.u[:, None] - sparse.v[None, :]
+    assert R.min() > -1e-9
+
+
+def test_primal_dual_first_solve_from_a_previous_window(monkeypatch):
+    """A warm start (the previous window's source potentials) seeds the primal-dual solve."""
+    monkeypatch.setattr(_sparse_mcf, "PRIMAL_DUAL_MIN", 1100)
+    rng = np.random.default_rng(28)
+    A = sphere(1200, rng)
+    B1, B2 = ellipsoid(1200, rng), ellipsoid(1200, rng, shift=(0.35, 0.1, 0.0))
+    prev = transport_plan(A, B1, method="sparse")
+    warm = transport_plan(A, B2, method="sparse", warm_start=prev)
+    dense = transport_plan(A, B2, method="dense")
+    assert warm.certified and warm.cost == pytest.approx(dense.cost, rel=REL)
+    check_plan(warm, A, B2, *uniform(1200, 1200))
 
 
 def test_offset_potentials_do_not_loosen_the_certificate(monkeypatch):

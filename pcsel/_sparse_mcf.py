@@ -98,8 +98,16 @@ TIGHT_REL = 1e-13
 #: 0.85 s, 5000 1.03 s against 1.19 s, 6000 1.37 s against 1.62 s; 10k
 #: (wall) 2.5 s against 3.5 s.
 PRIMAL_DUAL_MIN = 3000
-#: Points per cell (k-d tree leaf) of the pruned certificate.
+#: Points per cell (k-d tree leaf) of the pruned certificate: target cells
+#: (``B``) of ``CELL_SIZE``, source cells (``A``) of ``SOURCE_CELL_SIZE``.
+#: The exact evaluation runs one ``cdist`` block per source cell against the
+#: target cells it cannot prove, so large source cells make few, large blocks
+#: while small target cells keep the pruning fine. Measured (wall, 10k x 10k,
+#: the five scans of a solve): 16/16 0.52 s, 64/16 0.34 s, 128/16 0.28 s,
+#: 16/128 1.15 s; the whole solve 2.55 -> 2.27 s, and 6.07 -> 5.69 s CPU
+#: summed over eight pipeline-sized problems (1200-6000 points).
 CELL_SIZE = 16
+SOURCE_CELL_SIZE = 128
 
 
 @dataclass(frozen=True)
@@ -746,7 +754,7 @@ def solve_sparse(A: np.ndarray, B: np.ndarray, a: np.ndarray, b: np.ndarray,
         *guide, u_lift, _ = _coarse_solution(A, B, a_units, b_units, k, coarse, factor, k_guide)
     rows, cols = candidate_edges(A, B, a_units, b_units, k, warm_support, guide, k_guide)
     cost = _pair_cost(A, B, rows, cols)
-    cert = Certificate(A, B, make_cells(A), make_cells(B))
+    cert = Certificate(A, B, make_cells(A, SOURCE_CELL_SIZE), make_cells(B))
     # an assignment problem large enough is solved first by the primal-dual
     # method, from the c-transform of the given or the coarse potentials
     matching = (n == m and n >= PRIMAL_DUAL_MIN and guide is not None

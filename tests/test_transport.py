@@ -268,7 +268,8 @@ def test_certificate_detects_wrong_potentials():
 
 
 @pytest.mark.parametrize("shift", [0.0, 1e-3, 0.1])
-def test_pruned_certificate_finds_the_same_violations(shift):
+@pytest.mark.parametrize("source_cells", [16, 128])  # the solver's source cells are larger
+def test_pruned_certificate_finds_the_same_violations(shift, source_cells):
     """Skipping cell pairs by the triangle inequality loses no violating row or column."""
     rng = np.random.default_rng(14)
     A, B = sphere(700, rng), ellipsoid(600, rng)
@@ -276,7 +277,7 @@ def test_pruned_certificate_finds_the_same_violations(shift):
     u = plan.u + shift * rng.normal(size=700)
     R = cdist(A, B) - u[:, None] - plan.v[None, :]
     worst, rows, cols = _sparse_mcf.certify_pruned(
-        A, B, u, plan.v, 1e-9, _sparse_mcf.make_cells(A), _sparse_mcf.make_cells(B))
+        A, B, u, plan.v, 1e-9, _sparse_mcf.make_cells(A, source_cells), _sparse_mcf.make_cells(B))
     assert set(rows.tolist()) == set(np.flatnonzero(R.min(axis=1) < -1e-9).tolist())
     assert set(cols.tolist()) >= set(np.flatnonzero(R.min(axis=0) < -1e-9).tolist())
     if shift == 0.0:
@@ -422,7 +423,8 @@ def test_multiscale_levels_give_the_dense_optimum(monkeypatch):
 
 
 @pytest.mark.parametrize("dense_per_cell", [0, 10**9])  # cdist blocks / gathered batches
-def test_incremental_scans_are_each_a_full_proof(monkeypatch, dense_per_cell):
+@pytest.mark.parametrize("source_cells", [16, 128])
+def test_incremental_scans_are_each_a_full_proof(monkeypatch, dense_per_cell, source_cells):
     """Kept cell-pair bounds under moving potentials lose no violation, up or down.
 
     Each scan of one Certificate, after potentials that moved (by a constant
@@ -436,7 +438,8 @@ def test_incremental_scans_are_each_a_full_proof(monkeypatch, dense_per_cell):
     A, B = sphere(600, rng), ellipsoid(500, rng)
     plan = transport_plan(A, B, method="dense")
     D = cdist(A, B)
-    cert = _sparse_mcf.Certificate(A, B, _sparse_mcf.make_cells(A), _sparse_mcf.make_cells(B))
+    cert = _sparse_mcf.Certificate(A, B, _sparse_mcf.make_cells(A, source_cells),
+                                   _sparse_mcf.make_cells(B))
     u, v = plan.u.copy(), plan.v.copy()
     evaluated = []
     for step in range(8):

@@ -76,8 +76,14 @@ NUM_ITER_MAX = 10**9
 #: Rows per block of the certificate scan: 256 x m float64 stays in cache-ish
 #: sizes and lets two threads overlap ``cdist`` (which releases the GIL).
 BLOCK_ROWS = 256
-#: Violating pairs added per row (and per column) after a failed certificate.
+#: Violating pairs added per row (and per column) after a failed certificate:
+#: all of them while they are at most ``ADD_PER_LINE`` per violating row on
+#: average, else the ``ADD_WORST_PER_LINE`` most negative of every row and of
+#: every column. Measured at 10k x 10k gaussians (the first scan finds
+#: violations in most rows): the worst 1 per line 3.94 s (7 rounds), 2 3.77 s,
+#: 4 3.69 s, 8 3.79 s; sphere vs ellipsoid and pipeline sizes unchanged.
 ADD_PER_LINE = 8
+ADD_WORST_PER_LINE = 4
 #: Relative tolerance of the certificate (times the clouds' extent plus the
 #: largest potentials: the network simplex's own pricing tolerance scales so).
 #: Pairs outside the graph below ``-REL_TOL * scale`` are added and re-solved.
@@ -579,13 +585,15 @@ class Certificate:
 
     def _pick(self, vi, vj, vr):
         """Pairs to add: all violators when they are few (``per_line`` per row), else
-        the worst pair of every violating row and of every violating column."""
+        the ``ADD_WORST_PER_LINE`` worst pairs of every violating row and column."""
         if vi.size > self.per_line * _unique(vi).size:
-            row_best = np.full(self.As.shape[0], np.inf)
-            col_best = np.full(self.Bs.shape[0], np.inf)
-            np.minimum.at(row_best, vi, vr)
-            np.minimum.at(col_best, vj, vr)
-            take = (vr == row_best[vi]) | (vr == col_best[vj])
+            take = np.zeros(vi.size, dtype=bool)
+            for line in (vi, vj):  # the ADD_WORST_PER_LINE most negative of each line
+                order = np.lexsort((vr, line))
+                sorted_line = line[order]
+                first = np.r_[0, np.flatnonzero(sorted_line[1:] != sorted_line[:-1]) + 1]
+                rank = np.arange(line.size) - np.repeat(first, np.diff(np.r_[first, line.size]))
+                take[order[rank < ADD_WORST_PER_LINE]] = True
             vi, vj = vi[take], vj[take]
         return self.ca.order[vi], self.cb.order[vj]
 

@@ -129,14 +129,15 @@ def main() -> None:
         st = ", ".join(f"{k} {v}" for k, v in r["stages"].items()) or f"FAILED: {r.get('error', '')}"
         lines.append(f"| {r.get('data', 'smooth')} | {'x'.join(map(str, r['shape']))} | {r['levels']} | {r['dense_points']} | {r['wall_s']} | "
                      f"{st} | {r['peak_rss_mib']} / {r.get('tree_peak_mib', float('nan'))} | {r['components']} | {r['representatives']} |")
-    lines.append("")
-    lines.append("Growth exponents (y ~ x^k, least squares in log-log):")
-    lines.append("")
-    lines.append("| quantity | vs voxels | vs levels | vs dense points |")
-    lines.append("| --- | --- | --- | --- |")
-    for q in ["time", "memory", "surfaces_time", "sampling_time", "matching_time", "refinement_time"]:
-        lines.append(f"| {q.replace('_', ' ')} | " + " | ".join(
-            f"{growth[f'{q}_vs_{x}']:.2f}" for x in ("voxels", "levels", "dense_points")) + " |")
+    if not args.main_only:  # (--main-only fits nothing: no table of NaNs)
+        lines.append("")
+        lines.append("Growth exponents (y ~ x^k, least squares in log-log):")
+        lines.append("")
+        lines.append("| quantity | vs voxels | vs levels | vs dense points |")
+        lines.append("| --- | --- | --- | --- |")
+        for q in ["time", "memory", "surfaces_time", "sampling_time", "matching_time", "refinement_time"]:
+            lines.append(f"| {q.replace('_', ' ')} | " + " | ".join(
+                f"{growth[f'{q}_vs_{x}']:.2f}" for x in ("voxels", "levels", "dense_points")) + " |")
     write_results("e2e", {"main": main_rows, "sizes": size_rows, "levels": level_rows,
                           "dense": dense_rows, "growth": growth}, "\n".join(lines))
 

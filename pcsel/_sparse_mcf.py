@@ -753,7 +753,17 @@ def solve_sparse(A: np.ndarray, B: np.ndarray, a: np.ndarray, b: np.ndarray,
     n, m = A.shape[0], B.shape[0]
     lo = np.minimum(A.min(axis=0), B.min(axis=0))
     hi = np.maximum(A.max(axis=0), B.max(axis=0))
-    extent = max(float(np.linalg.norm(hi - lo)), 1e-300)
+    unit = max(float(np.linalg.norm(hi - lo)), 1e-300)
+    # solved on the clouds centred and scaled to extent 1 (the plan is the
+    # same; costs and potentials scale by ``unit``): the network simplex prices
+    # with absolute tolerances, and clouds of extent 1e-6 (a microscopy volume
+    # in metres) failed the certificate with violations of 1e-5 relative
+    A_in, B_in = A, B
+    centre = 0.5 * (lo + hi)
+    A, B = (A - centre) / unit, (B - centre) / unit
+    warm_u = None if warm_u is None else np.asarray(warm_u, dtype=np.float64) / unit
+    warm_v = None if warm_v is None else np.asarray(warm_v, dtype=np.float64) / unit
+    extent = max(float(np.linalg.norm((hi - lo) / unit)), 1e-300)
     log: list[dict] = []
     _t = time.perf_counter()
     guide = u_lift = None
@@ -837,5 +847,6 @@ def solve_sparse(A: np.ndarray, B: np.ndarray, a: np.ndarray, b: np.ndarray,
     fs, ft, fv = fs[keep], ft[keep], fv[keep]
     order = np.lexsort((ft, fs))
     fs, ft, fv = fs[order], ft[order], fv[order]
-    return SparseSolution(fs, ft, fv, _pair_cost(A, B, fs, ft), u, v, certified, rnd,
-                          int(rows.size), worst, gap, tuple(log))
+    log = [{**e, "worst": e["worst"] * unit} if "worst" in e else e for e in log]
+    return SparseSolution(fs, ft, fv, _pair_cost(A_in, B_in, fs, ft), u * unit, v * unit,
+                          certified, rnd, int(rows.size), worst * unit, gap * unit, tuple(log))

@@ -151,6 +151,31 @@ def test_offset_potentials_do_not_loosen_the_certificate(monkeypatch):
     assert np.abs(plan.u).max() < 100 and 0.0 <= plan.gap <= 1e-9 * plan.cost
 
 
+@pytest.mark.parametrize("scale, offset", [(1e-6, 0.0), (1e-6, 3e-5), (1.0, 1e6), (1e4, 0.0)])
+@pytest.mark.parametrize("n, m", [(3500, 3500), (2500, 2300)])  # primal-dual / simplex first
+def test_sparse_is_scale_and_translation_invariant(scale, offset, n, m):
+    """Clouds of extent 1e-6 (a microscopy volume in metres), far from the origin, or huge.
+
+    The solve runs on the clouds centred and scaled to extent 1, and reports
+    in the input's units: the same plan, cost and potentials times the
+    scale. Unscaled, the simplex's absolute pricing tolerance left in-graph
+    violations of 1e-5 relative at extent 1e-6 and the certificate failed.
+    """
+    rng = np.random.default_rng(n + m)
+    A, B = sphere(n, rng), ellipsoid(m, rng)
+    ref = transport_plan(A, B, method="sparse")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", TransportWarning)
+        plan = transport_plan(A * scale + offset, B * scale + offset, method="sparse")
+    assert plan.method == "sparse" and plan.certified
+    assert plan.cost == pytest.approx(ref.cost * scale, rel=1e-9)
+    assert 0.0 <= plan.gap <= 1e-9 * plan.cost
+    check_plan(plan, A * scale + offset, B * scale + offset, *uniform(n, m))
+    rows = rng.choice(n, 300, replace=False)  # the certificate, in the input's units
+    R = cdist(A[rows] * scale + offset, B * scale + offset) - plan.u[rows, None] - plan.v[None, :]
+    assert R.min() > -1e-9 * scale
+
+
 @pytest.mark.parametrize("method", ["dense", "sparse"])
 def test_translation_costs_its_length(method):
     rng = np.random.default_rng(3)

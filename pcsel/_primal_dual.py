@@ -37,10 +37,11 @@ masses): the general transport version of the same method took 10.6 s on
 4096 x 3000 points where the network simplex takes 0.46 s (small path
 capacities: 2700 iterations), so it is not kept.
 
-Floating point: edges with reduced cost ``<= tau`` count as tight; lengths
-are clamped to the smallest positive double (scipy drops explicit zeros from
-graphs). Each update keeps a reduced cost within rounding of ``max(rc, 0)``,
-so the errors do not accumulate over iterations.
+Floating point: lengths are clamped to the smallest positive double (scipy
+drops explicit zeros from graphs). Each update keeps a reduced cost within
+rounding of ``max(rc, 0)``, so the errors do not accumulate over iterations;
+the potentials are kept centred (:func:`centred`) so that rounding stays
+relative to the costs.
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
-__all__ = ["assignment"]
+__all__ = ["assignment", "centred"]
 
 #: Smallest positive length (a zero would be read as "no arc").
 _TINY = 5e-324
@@ -59,6 +60,12 @@ _FAR = 1e299
 #: a path was augmented; a too short limit costs one more, unlimited, search
 #: (measured at 10k points: 0.60 s at 1.5, 0.62 s at 3, 0.71 s unlimited).
 LIMIT_FACTOR = 1.5
+
+
+def centred(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The same potentials, shifted (``u + c, v - c``, which changes no reduced cost) to equal means."""
+    c = 0.5 * (float(v.mean()) - float(u.mean()))
+    return u + c, v - c
 
 
 def assignment(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, v: np.ndarray, *,
@@ -76,15 +83,16 @@ def assignment(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, v: np.ndarr
         Column potentials to start from (any: the row potentials are made
         feasible from them); the closer to optimal, the fewer iterations.
     tau : float
-        Reduced costs up to ``tau`` count as zero (rounding).
+        Distances up to ``tau`` count as zero (rounding): after a search whose
+        farthest augmenting path is that short, the next one is unlimited.
 
     Returns
     -------
     match : (n,) int64 ndarray
         The column of every row.
     u, v : (n,) float64 ndarray
-        Potentials: ``c - u - v >= -tau`` on every edge, ``<= tau`` on the
-        matching.
+        Potentials, centred: ``c - u - v >= 0`` on every edge and ``== 0`` on
+        the matching, up to rounding.
     iterations : int
 
     Raises
@@ -138,11 +146,9 @@ def assignment(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, v: np.ndarr
         matched = match_row >= 0
         v[matched] += pi[match_row[matched]]
         v[free_cols] += pi[n:]
-        # potentials are defined up to (u + c, v - c): without this shift the
-        # caps pile up (seen: |u| ~ 8000 after 70 iterations) and cost precision
-        shift = 0.5 * (float(v.mean()) - float(u.mean()))
-        u += shift
-        v -= shift
+        # without re-centring the caps pile up (seen: |u| ~ 8000 after 70
+        # iterations) and cost precision
+        u, v = centred(u, v)
         rc = cost - u[rows] - v[cols]
         # one path per search tree (per free row), to its nearest free column
         order = np.lexsort((d_sink[sinks], root[n + sinks]))

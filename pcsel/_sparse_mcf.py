@@ -37,13 +37,13 @@ bound on the plan's distance to the optimum (weak duality,
 residual, ``eps`` the largest violation over all pairs.
 
 Measured (2 shared cores, 10k x 10k points, sphere vs ellipsoid; a whole
-certified solve 2.5-2.6 s): setup 0.6 s (of it the 2500-point coarse level
+certified solve 2.2-2.4 s): setup 0.6 s (of it the 2500-point coarse level
 0.45 s), the first solve 0.5 s (primal-dual; the network simplex took 1.3-1.5 s
-on the same graph), the four later solves 0.8 s, the five scans 0.55 s.
+on the same graph), the four later solves 0.8 s, the five scans 0.28 s.
 Euclidean (W1) plans are degenerate, so the coarse plan predicts only about
 60 % of the fine support (the first graph's optimum is 0.15 % above the true
-one) and the certificate takes 5-6 rounds (scans: 0.25 s for the first,
-0.05-0.15 s for the later ones with the kept bounds, 0.22 s each without).
+one) and the certificate takes 5-6 rounds (scans: 0.14 s for the first,
+0.03-0.05 s for the later ones with the kept bounds).
 Tried and not faster: a denser first graph (fewer rounds, slower first
 solve), graphs of whole coarse-cell blocks, a strictly convex perturbation
 of the coarse cost, local pricing around the plan instead of the first scan,
@@ -93,8 +93,8 @@ REL_TOL = 1e-11
 #: -2.2e-10 at 20k points, scale ~8, i.e. 3e-11 relative). The resulting
 #: optimality gap is bounded and reported (``SparseSolution.gap``).
 ROUND_REL = 1e-9
-#: Reduced costs up to this times the clouds' extent count as zero (tight) in
-#: the primal-dual solve (rounding of potentials summed over many updates).
+#: Path lengths up to this times the clouds' extent count as zero (rounding)
+#: in the primal-dual solve's choice of its next search limit.
 TIGHT_REL = 1e-13
 #: Assignment problems (equal sizes, unit masses) from this many points per
 #: cloud are solved first by the primal-dual method of :mod:`pcsel._primal_dual`,
@@ -659,17 +659,6 @@ def _network_simplex(a, b, rows, cols, cost, u0, v0):
             np.asarray(v, dtype=np.float64), int(code))
 
 
-def _balanced(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The same potentials, shifted (``u + c, v - c``) to equal means.
-
-    Duals are defined up to that constant, and the network simplex sometimes
-    returns them offset by thousands (seen: 8008 on clouds of extent 3),
-    which would inflate every tolerance derived from their size.
-    """
-    c = 0.5 * (float(v.mean()) - float(u.mean()))
-    return u + c, v - c
-
-
 def _column_min(values: np.ndarray, cols: np.ndarray, m: int) -> np.ndarray:
     """Minimum of ``values`` per column (every column has an edge)."""
     order = np.argsort(cols, kind="stable")
@@ -817,7 +806,10 @@ def solve_sparse(A: np.ndarray, B: np.ndarray, a: np.ndarray, b: np.ndarray,
             if code != 1:  # the graph holds a feasible plan, so anything else is a failure
                 break
         _t1 = time.perf_counter()
-        u, v = _balanced(u, v)
+        # the network simplex sometimes returns its duals offset by thousands
+        # (seen: 8008 on clouds of extent 3), which would inflate every
+        # tolerance derived from their size
+        u, v = _primal_dual.centred(u, v)
         scale = extent + float(np.abs(u).max()) + float(np.abs(v).max())
         tol = REL_TOL * scale if tol is None else tol
         # every scan is a proof over all pairs (kept cell-pair bounds make the

@@ -80,15 +80,20 @@ def compact_vertices(vertices: np.ndarray) -> np.ndarray:
     return v32 if np.array_equal(v32, v) else v
 
 
-def triangle_areas(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """Area of every triangle, (T,) float64 (computed in float64 for float32 vertices too)."""
-    p0 = vertices[triangles[:, 0]].astype(np.float64, copy=False)
-    a = vertices[triangles[:, 1]] - p0
-    b = vertices[triangles[:, 2]] - p0
+def _corner_areas(p0: np.ndarray, p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
+    """Area of the triangles with corners ``p0, p1, p2`` ((T, 3) each, ``p0`` float64)."""
+    a = p1 - p0
+    b = p2 - p0
     cx = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]  # np.cross is ~3x slower
     cy = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
     cz = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
     return 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz)
+
+
+def triangle_areas(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Area of every triangle, (T,) float64 (computed in float64 for float32 vertices too)."""
+    p0 = vertices[triangles[:, 0]].astype(np.float64, copy=False)
+    return _corner_areas(p0, vertices[triangles[:, 1]], vertices[triangles[:, 2]])
 
 
 def mesh_area(vertices: np.ndarray, triangles: np.ndarray) -> float:
@@ -125,12 +130,8 @@ def _area_moments(vertices: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarr
     for s in range(0, triangles.shape[0], _BLOCK):
         t = triangles[s:s + _BLOCK]
         p0, p1, p2 = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
-        a, b = p1 - p0, p2 - p0  # the same operations as triangle_areas
-        cx = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-        cy = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-        cz = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
         w = area[s:s + _BLOCK]
-        np.multiply(0.5, np.sqrt(cx * cx + cy * cy + cz * cz), out=w)
+        w[:] = _corner_areas(p0, p1, p2)
         np.multiply(w[:, None], (p0 + p1 + p2) / 3.0, out=moment[:, s:s + _BLOCK].T)
     return area, moment
 

@@ -69,7 +69,7 @@ def centred(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def assignment(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, v: np.ndarray, *,
-               tau: float = 0.0, max_iter: int = 1_000_000,
+               tau: float = 0.0, max_iter: int = 1_000_000, match: np.ndarray | None = None,
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Optimal perfect matching on the edges ``(rows, cols)`` of an ``n x n`` problem.
 
@@ -85,6 +85,11 @@ def assignment(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, v: np.ndarr
     tau : float
         Distances up to ``tau`` count as zero (rounding): after a search whose
         farthest augmenting path is that short, the next one is unlimited.
+    match : (n,) int64 ndarray, optional
+        A matching to start from (the column of every row), e.g. the previous
+        optimum before the graph grew: its entries that are edges and tight
+        under the start potentials are kept (the first row of a repeated
+        column), the others start free.
 
     Returns
     -------
@@ -111,6 +116,16 @@ def assignment(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, v: np.ndarr
     rc = cost - u[rows] - v[cols]
     match_col = np.full(n, -1, dtype=np.int64)  # row -> its column
     match_row = np.full(n, -1, dtype=np.int64)  # column -> its row
+    if match is not None:
+        key = rows * n + cols
+        want = np.arange(n) * n + match
+        pos = np.minimum(np.searchsorted(key, want), E - 1)
+        ok = (key[pos] == want) & (rc[pos] <= max(tau, 0.0))  # tight edges only
+        keep = np.flatnonzero(ok)
+        _, first = np.unique(match[keep], return_index=True)  # one row per column
+        keep = keep[first]
+        match_col[keep] = match[keep]
+        match_row[match[keep]] = keep
     indptr32 = indptr.astype(np.int32)
     length = np.empty(E)
     limit = np.inf

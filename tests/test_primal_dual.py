@@ -77,6 +77,64 @@ def test_start_potentials_do_not_change_the_optimum():
         assert check_optimality(rows, cols, cost, match, u, v, tol=1e-11) == pytest.approx(best, rel=1e-12)
 
 
+def _knn_graph(A, B, k):
+    n = A.shape[0]
+    _, j = cKDTree(B).query(A, k=k)
+    _, i = cKDTree(A).query(B, k=k)
+    key = np.unique(np.concatenate((np.repeat(np.arange(n), k) * n + j.ravel(),
+                                    i.ravel() * n + np.repeat(np.arange(n), k))))
+    return key // n, key % n
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_warm_matching_after_the_graph_grows(seed):
+    """The certificate's second round: the optimum of a small graph, then more edges
+    (violating its duals), solved from its matching and column c-transform."""
+    rng = np.random.default_rng(50 + seed)
+    n = 250
+    A, B = rng.normal(size=(n, 3)), 1.1 * rng.normal(size=(n, 3)) + 0.3
+    C = cdist(A, B)
+    r, c = linear_sum_assignment(C)
+    best = C[r, c].sum()
+    rows, cols = _knn_graph(A, B, 2)
+    key = np.unique(np.concatenate((rows * n + cols, np.arange(n) * n + rng.permutation(n))))
+    rows, cols = key // n, key % n
+    match, u, v, _ = assignment(rows, cols, C[rows, cols], np.zeros(n))
+    R = C - u[:, None] - v[None, :]
+    assert R.min() < -1e-9  # the small graph's duals are violated elsewhere
+    rows2, cols2, cost2 = complete(C)
+    v0 = np.minimum(v, (cost2 - u[rows2]).reshape(n, n).min(axis=0))
+    kept = int(np.sum(np.abs(C[np.arange(n), match] - u - v0[match] -
+                             (C[np.arange(n)] - v0[None, :]).min(axis=1) + u) < 1e-12))
+    assert 0 < kept < n  # a warm start: part of the matching survives
+    m2, u2, v2, it_warm = assignment(rows2, cols2, cost2, v0, match=match)
+    assert check_optimality(rows2, cols2, cost2, m2, u2, v2, tol=1e-11) == pytest.approx(best, rel=1e-12)
+
+
+def test_warm_matching_may_hold_anything():
+    """Entries of the warm matching that are no edge, not tight, or repeated are dropped."""
+    rng = np.random.default_rng(3)
+    n = 60
+    C = rng.random((n, n))
+    rows, cols, cost = complete(C)
+    r, c = linear_sum_assignment(C)
+    best = C[r, c].sum()
+    sparse_keep = rng.random(n * n) < 0.3
+    sparse_keep[np.arange(n) * n + c] = True
+    for match in (rng.integers(0, n, n), np.zeros(n, dtype=np.int64), c.copy(),
+                  rng.permutation(n)):
+        for R_, C_, K_ in ((rows, cols, cost), (rows[sparse_keep], cols[sparse_keep], cost[sparse_keep])):
+            m2, u2, v2, _ = assignment(R_, C_, K_, rng.normal(size=n), match=match)
+            assert check_optimality(R_, C_, K_, m2, u2, v2) == pytest.approx(best, abs=1e-12)
+    # every row tight on column 0, and the warm matching sends them all there
+    C0 = C.copy()
+    C0[:, 0] = 0.0
+    rows, cols, cost = complete(C0)
+    r, c = linear_sum_assignment(C0)
+    m2, u2, v2, _ = assignment(rows, cols, cost, np.zeros(n), match=np.zeros(n, dtype=np.int64))
+    assert check_optimality(rows, cols, cost, m2, u2, v2) == pytest.approx(C0[r, c].sum(), abs=1e-12)
+
+
 def test_geometric_ties_identical_and_duplicated_points():
     rng = np.random.default_rng(8)
     A = rng.normal(size=(200, 3))

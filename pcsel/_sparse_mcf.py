@@ -16,18 +16,20 @@ motion of the clouds is removed. The solver therefore
 2. solves the sparse problem exactly: an assignment problem (equal sizes,
    unit masses) of at least ``PRIMAL_DUAL_MIN`` points first by the
    primal-dual method of :mod:`pcsel._primal_dual`, started from the coarse
-   plan's potentials; everything else, and every later round, by POT's
+   plan's potentials, and its second round the same way, from the first
+   round's matching; everything else, and every later round, by POT's
    network simplex (``emd_c_sparse``, warm-started from the previous round's
    potentials, which it needs: cold, the later rounds took 1.7 s each
    instead of 0.05-0.5 s at 10k points);
 3. proves optimality over *all* ``n * m`` pairs: with the sparse duals
    ``u, v``, every reduced cost ``|a_i - b_j| - u_i - v_j`` must be
-   ``>= -tol``, evaluated over k-d tree cells with triangle-inequality
-   bounds (never the full matrix, see :class:`Certificate`). Violating pairs
-   join the graph and the problem is solved again. The exact minimum of
-   every evaluated cell pair is kept, and still bounds it after the
-   potentials move, so each later scan evaluates only the cell pairs the
-   move could have broken -- and is still a proof over all pairs.
+   ``>= -tol``, evaluated over k-d tree cells with triangle-inequality and
+   supporting-hyperplane bounds (never the full matrix, see
+   :class:`Certificate`). Violating pairs join the graph and the problem is
+   solved again. The bound of every cell pair (its exact minimum where it
+   was evaluated) is kept, and still bounds it after the potentials move,
+   so each later scan evaluates only the cell pairs the move could have
+   broken -- and is still a proof over all pairs.
 
 Negative reduced costs on edges already *in* the graph are the network
 simplex's own rounding (it priced those edges); they are accepted down to
@@ -36,19 +38,22 @@ bound on the plan's distance to the optimum (weak duality,
 :func:`duality_gap_bound`): ``eps * total mass`` plus the primal-dual
 residual, ``eps`` the largest violation over all pairs.
 
-Measured (2 shared cores, 10k x 10k points, sphere vs ellipsoid; a whole
-certified solve 2.2-2.4 s): setup 0.6 s (of it the 2500-point coarse level
-0.45 s), the first solve 0.5 s (primal-dual; the network simplex took 1.3-1.5 s
-on the same graph), the four later solves 0.8 s, the five scans 0.28 s.
+Measured (2 shared cores, 10k x 10k points; a whole certified solve 2.2 s
+for sphere vs ellipsoid, 3.0 s for gaussians): setup 0.5-0.6 s (of it the
+2500-point coarse level 0.4-0.5 s); the first solve 0.54 / 0.8 s and the
+second 0.28 / 0.54 s (primal-dual; the network simplex took 1.3-1.5 s and
+0.57 / 0.98 s); the later solves 0.4 / 0.5 s; the scans 0.35 / 0.45 s.
 Euclidean (W1) plans are degenerate, so the coarse plan predicts only about
 60 % of the fine support (the first graph's optimum is 0.15 % above the true
-one) and the certificate takes 5-6 rounds (scans: 0.14 s for the first,
-0.03-0.05 s for the later ones with the kept bounds).
+one) and the certificate takes 6-7 rounds (scans: 0.12 / 0.2 s for the first,
+0.04-0.08 s for the later ones with the kept bounds).
 Tried and not faster: a denser first graph (fewer rounds, slower first
 solve), graphs of whole coarse-cell blocks, a strictly convex perturbation
 of the coarse cost, local pricing around the plan instead of the first scan,
-the primal-dual method in the later rounds too (its restarts after the graph
-grows are nearly cold), a partial first solve.
+the primal-dual method in every round (the network simplex's basic duals
+leave fewer violations once few edges are added: 9 rounds instead of 6), a
+partial first solve, the linear bound in every scan (it costs more than the
+kept bounds leave to prune).
 """
 
 from __future__ import annotations
@@ -104,6 +109,15 @@ TIGHT_REL = 1e-13
 #: 0.85 s, 5000 1.03 s against 1.19 s, 6000 1.37 s against 1.62 s; 10k
 #: (wall) 2.5 s against 3.5 s.
 PRIMAL_DUAL_MIN = 3000
+#: ... and its second round too, from the first round's matching where the
+#: added edges leave it tight (the columns' duals lowered to their
+#: c-transform: 35 % of the rows stay matched at 10k gaussians; lowering the
+#: rows' instead keeps fewer and took twice as long). Measured at 10k x 10k
+#: (wall): second round 0.98 s -> 0.55 s (gaussians), 0.57 s -> 0.28 s
+#: (surfaces). The later rounds add few edges, and the network simplex's
+#: basic duals then leave fewer violations than the primal-dual ones (all
+#: rounds primal-dual: 9 rounds instead of 6, no faster).
+PRIMAL_DUAL_ROUNDS = 2
 #: Points per cell (k-d tree leaf) of the pruned certificate: target cells
 #: (``B``) of ``CELL_SIZE``, source cells (``A``) of ``SOURCE_CELL_SIZE``.
 #: The exact evaluation runs one ``cdist`` block per source cell against the
@@ -114,6 +128,11 @@ PRIMAL_DUAL_MIN = 3000
 #: summed over eight pipeline-sized problems (1200-6000 points).
 CELL_SIZE = 16
 SOURCE_CELL_SIZE = 128
+#: The first scan (no kept bounds yet) also bounds every cell pair by a
+#: supporting hyperplane of the norm (:meth:`Certificate._linear_bound`).
+#: Measured at 10k x 10k gaussians: first scan 0.39 s -> 0.19 s (with the
+#: violators' extraction made faster at the same time).
+LINEAR_BOUND = True
 
 
 @dataclass(frozen=True)
@@ -439,15 +458,19 @@ class Certificate:
         ``|a_i - b_j| - u_i - v_j >= |y - z| - e_I - f_K``,
         ``e_I = max_i (|a_i - y| + u_i)``,  ``f_K = max_j (|b_j - z| + v_j)``
 
-    (triangle inequality). Only cell pairs where this bound is below a tiny
+    (triangle inequality). The first scan also takes the supporting-hyperplane
+    bound ``min_i (<a_i, w> - u_i) - max_j (<b_j, w> + v_j)``, ``w`` the unit
+    direction ``(y - z) / |y - z|`` (:meth:`_linear_bound`), much tighter for
+    cells far apart. Only cell pairs where the bound is below a tiny
     positive margin are evaluated exactly. For every evaluated pair of cells
-    the exact minimum ``L_IK`` of its reduced costs is kept, and on the next
+    the exact minimum ``L_IK`` of its reduced costs is kept (for a pair
+    proven by the linear bound alone, that bound), and on the next
     :meth:`scan` it still bounds the pair's reduced costs under the new
     potentials: ``L_IK - max_I du - max_K dv``, with ``du, dv`` the change of
     the potentials after removing the constant the duals are defined up to
     (``u + c, v - c``). After a re-solve that moved the potentials little,
     most cell pairs near the plan are proven by that bound alone (measured at
-    10k points: 0.5-1.3 M pairs evaluated instead of 12 M). Every scan is a
+    10k points: 0.5-1.3 M pairs evaluated instead of 7-12 M). Every scan is a
     proof over all pairs; the pairs are evaluated in vectorised batches, never
     as the full matrix.
     """
@@ -473,6 +496,9 @@ class Certificate:
         self.sa, self.sb = np.diff(cells_a.start), np.diff(cells_b.start)
         cell_a = np.repeat(np.arange(self.sa.size), self.sa)
         cell_b = np.repeat(np.arange(self.sb.size), self.sb)
+        self.cell_b = cell_b
+        self.Bl = self.Bs - cells_b.center[cell_b]  # B in the frame of its cell's centre
+        self.zbl = np.einsum("jd,jd->j", self.Bl, cells_b.center[cell_b])  # <z_K(j), b_j - z_K(j)>
         self.da = np.linalg.norm(self.As - cells_a.center[cell_a], axis=1)
         self.db = np.linalg.norm(self.Bs - cells_b.center[cell_b], axis=1)
         self.u = self.v = None
@@ -480,18 +506,62 @@ class Certificate:
         self.bound = np.empty(0)                 # ... and their lower bounds L_IK
         self.evaluated = 0  # pairs evaluated exactly by the last scan
 
-    def _near(self, e, f, margin, dL):
+    def _linear_bound(self, lo, hi, u_s, v_s, dist):
+        """Supporting-hyperplane bounds of the A-cells ``lo:hi`` against every B-cell.
+
+        ``|a - b| >= <a - b, w>`` for a unit ``w``; with ``w`` the direction
+        between the cells' centres ``y, z``, every pair of the two cells has
+        reduced cost ``>= min_i (<a_i, w> - u_i) - max_j (<b_j, w> + v_j)``.
+        Its error is second order in the cells' angular size (the ball
+        bound's is first order): measured at 10k x 10k after the first solve,
+        24 M pairs left to evaluate instead of 65 M (gaussians), 7.2 M instead
+        of 28 M (surfaces). ``dist`` are the centre distances.
+        """
+        ca, cb = self.ca, self.cb
+        yc, zc = ca.center[lo:hi], cb.center
+        # in units of |y - z| (divided once at the end), with the B-points in
+        # their cell's frame: rounding stays ~1e-16 of the potentials
+        S = np.empty(dist.shape)
+        for I in range(lo, hi):
+            a0, a1 = ca.start[I], ca.start[I + 1]
+            Xu = np.vstack((self.As[a0:a1].T, u_s[a0:a1][None, :]))  # (4, |I|)
+            Dd = np.empty((zc.shape[0], 4))
+            np.subtract(yc[I - lo], zc, out=Dd[:, :3])
+            np.negative(dist[I - lo], out=Dd[:, 3])
+            (Dd @ Xu).min(axis=1, out=S[I - lo])  # min_i <y - z, a_i> - |y - z| u_i
+        Q = yc @ self.Bl.T  # <y - z_K, b_j - z_K> + |y - z_K| v_j, max over j of K
+        Q -= self.zbl[None, :]
+        Q += dist[:, self.cell_b] * v_s[None, :]
+        S -= np.maximum.reduceat(Q, cb.start[:-1], axis=1)
+        S -= np.einsum("hkd,kd->hk", yc[:, None, :] - zc[None, :, :], zc)  # <y - z_K, z_K>
+        # overlapping cells: the division would amplify the rounding of the
+        # B-frame products (|b - z| <= radius) past the scan's margin
+        tiny = dist <= 1e-3 * (ca.radius[lo:hi, None] + cb.radius[None, :])
+        S /= np.where(tiny, 1.0, dist)
+        S[tiny] = -np.inf  # no bound there (the ball bound still holds)
+        return S
+
+    def _near(self, e, f, margin, dL, u_s, v_s):
         """Cell pairs (keys) whose lower bound is below ``margin``, and the kept bounds."""
         ca, cb = self.ca, self.cb
         ncb = self.sb.size
         nca = self.sa.size
         kept_L = None if dL is None else self.bound - dL
-        out = []
+        linear = LINEAR_BOUND and dL is None  # the first scan: no kept bounds yet
+        out, lin_keys, lin_L = [], [], []
         for lo in range(0, nca, self.CELL_ROWS):
             hi = min(lo + self.CELL_ROWS, nca)
-            G = cdist(ca.center[lo:hi], cb.center)
-            G -= f[None, :]
+            dist = cdist(ca.center[lo:hi], cb.center)
+            G = dist - f[None, :]
             G -= e[lo:hi, None]
+            if linear:
+                H = self._linear_bound(lo, hi, u_s, v_s, dist)
+                # pairs proven by the linear bound alone keep it for later scans
+                # (where it is not recomputed: that cost more than it saved)
+                won = np.flatnonzero((H > G).ravel() & (H.ravel() >= margin))
+                lin_keys.append(won + lo * ncb)
+                lin_L.append(H.ravel()[won])
+                np.maximum(G, H, out=G)
             if kept_L is not None:
                 s0, s1 = np.searchsorted(self.kept, [lo * ncb, hi * ncb])
                 flat = self.kept[s0:s1] - lo * ncb
@@ -501,6 +571,8 @@ class Certificate:
         if kept_L is not None:  # kept pairs not evaluated again keep their updated bound
             rest = ~_in_sorted(self.kept, near)
             return near, self.kept[rest], kept_L[rest]
+        if linear:
+            return near, np.concatenate(lin_keys), np.concatenate(lin_L)
         return near, np.empty(0, dtype=np.int64), np.empty(0)
 
     def _evaluate(self, keys, u_s, v_s, tol):
@@ -567,11 +639,12 @@ class Certificate:
                 R -= u_s[a0:a1, None]
                 offs = np.concatenate(([0], np.cumsum(self.sb[ks])[:-1]))
                 mins.append(np.minimum.reduceat(R.min(axis=0), offs))
-                bi, bj = np.nonzero(R < -tol)
-                if bi.size:
+                flat = np.flatnonzero(R < -tol)  # 2-D nonzero is ~3x slower
+                if flat.size:
+                    bi, bj = np.divmod(flat, R.shape[1])
                     vi.append(bi + a0)
                     vj.append(jb[bj])
-                    vr.append(R[bi, bj])
+                    vr.append(R.ravel()[flat])
             return vi, vj, np.inf, vr, mins
 
         step = max(1, len(groups) // (8 * self.threads))
@@ -588,8 +661,10 @@ class Certificate:
         the ``ADD_WORST_PER_LINE`` worst pairs of every violating row and column."""
         if vi.size > self.per_line * _unique(vi).size:
             take = np.zeros(vi.size, dtype=bool)
+            lo, span = float(vr.min()), float(np.ptp(vr)) or 1.0
+            frac = (vr - lo) * (0.5 / span)  # in [0, 0.5]: one float key sorts line, then value
             for line in (vi, vj):  # the ADD_WORST_PER_LINE most negative of each line
-                order = np.lexsort((vr, line))
+                order = np.argsort(line + frac)  # (2x faster than lexsort; near-ties may swap)
                 sorted_line = line[order]
                 first = np.r_[0, np.flatnonzero(sorted_line[1:] != sorted_line[:-1]) + 1]
                 rank = np.arange(line.size) - np.repeat(first, np.diff(np.r_[first, line.size]))
@@ -617,7 +692,7 @@ class Certificate:
             dv = np.maximum.reduceat(v_s + c - self.v[self.cb.order], self.cb.start[:-1])
             # plus the rounding of the aligned differences
             dL = du[self.kept // ncb] + dv[self.kept % ncb] + 4e-16 * (scale + abs(c))
-        near, rest, rest_L = self._near(e, f, margin, dL)
+        near, rest, rest_L = self._near(e, f, margin, dL, u_s, v_s)
         self.evaluated = int((self.sa[near // ncb] * self.sb[near % ncb]).sum())
         rows_hit = max(int(_unique(near // ncb).size), 1)
         dense = self.evaluated > self.DENSE_PER_CELL * rows_hit  # many pairs per A-cell: cdist blocks
@@ -792,12 +867,19 @@ def solve_sparse(A: np.ndarray, B: np.ndarray, a: np.ndarray, b: np.ndarray,
     tol = None
     for rnd in range(1, max_rounds + 1):
         _t0 = time.perf_counter()
-        if rnd == 1 and matching:
-            if v0 is None:
+        if matching and rnd <= PRIMAL_DUAL_ROUNDS:
+            warm_match = None
+            if rnd == 1 and v0 is None:
                 v0 = _column_min(cost - (u_lift if u0 is None else u0)[rows], cols, m)
+            elif rnd > 1:
+                # the added edges violate the duals: lower the columns' to
+                # their c-transform (the rows' follow inside); the matched
+                # edges that stay tight keep their match
+                warm_match = ft
+                v0 = np.minimum(v0, _column_min(cost - u0[rows], cols, m))
             try:
                 match, u, v, _ = _primal_dual.assignment(rows, cols, cost, v0,
-                                                         tau=TIGHT_REL * extent)
+                                                         tau=TIGHT_REL * extent, match=warm_match)
             except RuntimeError:  # pragma: no cover - the graph holds a perfect matching
                 break
             fs, ft, fv = np.arange(n), match, np.full(n, a[0])

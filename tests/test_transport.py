@@ -80,7 +80,8 @@ def test_sparse_coarse_guided_path():
 
 @pytest.mark.parametrize("name", ["sphere-ellipsoid", "gaussians", "far-apart"])
 def test_assignment_starts_with_the_primal_dual_solver(monkeypatch, name):
-    """Equal sizes, uniform masses: the first solve is primal-dual, the optimum the dense one."""
+    """Equal sizes, uniform masses: the first two solves are primal-dual (the second from
+    the first's matching), the optimum the dense one."""
     monkeypatch.setattr(_sparse_mcf, "PRIMAL_DUAL_MIN", 1100)
     rng = np.random.default_rng(zlib.crc32(name.encode()) + 1)
     A, B = {"sphere-ellipsoid": lambda: (sphere(1200, rng), ellipsoid(1200, rng)),
@@ -90,12 +91,15 @@ def test_assignment_starts_with_the_primal_dual_solver(monkeypatch, name):
     real = _primal_dual.assignment
 
     def spy(*args, **kw):
-        calls.append(args[0].size)
+        calls.append((args[0].size, kw.get("match")))
         return real(*args, **kw)
 
     monkeypatch.setattr(_primal_dual, "assignment", spy)
     sparse = transport_plan(A, B, method="sparse")
-    assert len(calls) == 1  # the first round only; the later ones warm in the network simplex
+    # these need more than one round; the third and later ones warm in the network simplex
+    assert len(calls) == _sparse_mcf.PRIMAL_DUAL_ROUNDS == 2
+    assert calls[0][1] is None  # the second starts from the first's matching, on more edges
+    assert calls[1][1] is not None and calls[1][0] > calls[0][0]
     assert sparse.certified and sparse.method == "sparse"
     dense = transport_plan(A, B, method="dense")
     assert sparse.cost == pytest.approx(dense.cost, rel=REL)
@@ -292,10 +296,12 @@ def test_certificate_detects_wrong_potentials():
     assert np.all(R[rows, cols] < -1e-9)
 
 
+@pytest.mark.parametrize("linear", [True, False])
 @pytest.mark.parametrize("shift", [0.0, 1e-3, 0.1])
 @pytest.mark.parametrize("source_cells", [16, 128])  # the solver's source cells are larger
-def test_pruned_certificate_finds_the_same_violations(shift, source_cells):
-    """Skipping cell pairs by the triangle inequality loses no violating row or column."""
+def test_pruned_certificate_finds_the_same_violations(monkeypatch, shift, source_cells, linear):
+    """Skipping cell pairs by their bounds loses no violating row or column."""
+    monkeypatch.setattr(_sparse_mcf, "LINEAR_BOUND", linear)
     rng = np.random.default_rng(14)
     A, B = sphere(700, rng), ellipsoid(600, rng)
     plan = transport_plan(A, B, method="dense")
@@ -447,9 +453,45 @@ def test_multiscale_levels_give_the_dense_optimum(monkeypatch):
     check_plan(sparse, A, B, *uniform(2400, 2200))
 
 
+@pytest.mark.parametrize("kind", ["gaussians", "surfaces", "same-cloud"])
+def test_linear_cell_bound_is_a_lower_bound(kind):
+    """The supporting-hyperplane bound of every cell pair is below its true minimum
+    reduced cost (brute force), and tighter than the ball bound on most far pairs."""
+    rng = np.random.default_rng(31)
+    if kind == "gaussians":
+        A, B = rng.normal(size=(900, 3)) * 0.2, rng.normal(size=(800, 3)) * 0.25 + 0.1
+    elif kind == "surfaces":
+        A, B = sphere(900, rng) * 0.4, ellipsoid(800, rng) * 0.4
+    else:  # identical cells: coinciding centres
+        A = rng.normal(size=(800, 3)) * 0.3
+        B = A.copy()
+    ca, cb = _sparse_mcf.make_cells(A, 64), _sparse_mcf.make_cells(B)
+    cert = _sparse_mcf.Certificate(A, B, ca, cb)
+    plan = transport_plan(A, B, method="dense")
+    u = plan.u + 0.01 * rng.normal(size=len(A)) + 3.0
+    v = plan.v + 0.01 * rng.normal(size=len(B)) - 3.0
+    u_s, v_s = u[ca.order], v[cb.order]
+    dist = cdist(ca.center, cb.center)
+    H = cert._linear_bound(0, ca.start.size - 1, u_s, v_s, dist)
+    R = cdist(cert.As, cert.Bs) - u_s[:, None] - v_s[None, :]
+    true_min = np.minimum.reduceat(np.minimum.reduceat(R, ca.start[:-1], axis=0),
+                                   cb.start[:-1], axis=1)
+    assert not np.isnan(H).any()
+    assert np.all(H <= true_min + 1e-12)
+    e = np.maximum.reduceat(cert.da + u_s, ca.start[:-1])
+    f = np.maximum.reduceat(cert.db + v_s, cb.start[:-1])
+    ball = dist - e[:, None] - f[None, :]
+    far = dist > 2 * (ca.radius[:, None] + cb.radius[None, :])
+    assert far.sum() > 100
+    assert np.mean(H[far] > ball[far]) > 0.9
+    if kind == "same-cloud":
+        assert (dist == 0).sum() > 0 and np.isneginf(H[dist == 0]).all()  # some cells coincide
+
+
+@pytest.mark.parametrize("linear", [True, False])
 @pytest.mark.parametrize("dense_per_cell", [0, 10**9])  # cdist blocks / gathered batches
 @pytest.mark.parametrize("source_cells", [16, 128])
-def test_incremental_scans_are_each_a_full_proof(monkeypatch, dense_per_cell, source_cells):
+def test_incremental_scans_are_each_a_full_proof(monkeypatch, dense_per_cell, source_cells, linear):
     """Kept cell-pair bounds under moving potentials lose no violation, up or down.
 
     Each scan of one Certificate, after potentials that moved (by a constant
@@ -459,6 +501,7 @@ def test_incremental_scans_are_each_a_full_proof(monkeypatch, dense_per_cell, so
     """
     monkeypatch.setattr(_sparse_mcf.Certificate, "DENSE_PER_CELL", dense_per_cell)
     monkeypatch.setattr(_sparse_mcf.Certificate, "BATCH", 5000)  # several batches
+    monkeypatch.setattr(_sparse_mcf, "LINEAR_BOUND", linear)  # kept from the first scan
     rng = np.random.default_rng(25)
     A, B = sphere(600, rng), ellipsoid(500, rng)
     plan = transport_plan(A, B, method="dense")

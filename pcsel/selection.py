@@ -269,8 +269,17 @@ class Selection:
         return write_report(self, path, **kwargs)
 
 
+#: Rows per chunk of a stored ragged array (also the rows held in memory at
+#: once while writing it).
+RAGGED_CHUNK = 1 << 18
+
+
 def _write_ragged(path: Path, nodes, arrays: dict) -> None:
-    """Store lists of (N_k, 3) arrays as one concatenated array + offsets."""
+    """Store lists of (N_k, 3) arrays as one concatenated array + offsets.
+
+    The concatenation is written chunk by chunk, never built whole (the
+    surfaces of a 512^3 sweep are ~0.7 GB).
+    """
     import zarr
 
     g = zarr.open_group(str(path), mode="w")
@@ -280,9 +289,23 @@ def _write_ragged(path: Path, nodes, arrays: dict) -> None:
             continue
         counts = np.array([a.shape[0] for a in items], dtype=np.int64)
         offsets = np.concatenate([[0], np.cumsum(counts)])
-        data = np.concatenate(items) if items else np.zeros((0, 3))
+        dtype = np.result_type(*items) if items else np.float64
+        width = items[0].shape[1] if items else 3
         sub = g.create_group(name)
-        sub.create_array("data", data=np.ascontiguousarray(data))
+        data = sub.create_array("data", shape=(int(offsets[-1]), width), dtype=dtype,
+                                chunks=(RAGGED_CHUNK, width))
+        buf, held, start = [], 0, 0
+        for a in items:
+            pos = 0
+            while pos < a.shape[0]:
+                take = min(RAGGED_CHUNK - held, a.shape[0] - pos)
+                buf.append(a[pos:pos + take])
+                held, pos = held + take, pos + take
+                if held == RAGGED_CHUNK:  # one whole chunk: written once, aligned
+                    data[start:start + held] = np.concatenate(buf)
+                    buf, start, held = [], start + held, 0
+        if held:
+            data[start:start + held] = np.concatenate(buf)
         sub.create_array("offsets", data=offsets)
 
 

@@ -100,6 +100,36 @@ def test_results_folder_round_trip(tmp_path):
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp leftovers
 
 
+@pytest.mark.parametrize("chunk", [1, 7, 1 << 18])
+def test_ragged_arrays_are_written_chunk_by_chunk(tmp_path, monkeypatch, chunk):
+    """Stored clouds/meshes equal the inputs whatever the chunking (items spanning
+    chunks, empty items), and no write holds more than one chunk."""
+    from pcsel import selection
+
+    monkeypatch.setattr(selection, "RAGGED_CHUNK", chunk)
+    rng = np.random.default_rng(4)
+    nodes = [(0, 0), (0, 1), (1, 0), (2, 0)]
+    pts = [rng.normal(size=(k, 3)) for k in (10, 0, 23, 5)]
+    tri = [rng.integers(0, 9, size=(k, 3)).astype(np.int32) for k in (4, 0, 11, 1)]
+    writes = []
+    real = np.concatenate
+
+    def spy(arrays, *a, **kw):
+        out = real(arrays, *a, **kw)
+        writes.append(out.shape[0])
+        return out
+
+    monkeypatch.setattr(selection.np, "concatenate", spy)
+    selection._write_ragged(tmp_path / "r.zarr", nodes, {"points": pts, "triangles": tri})
+    monkeypatch.setattr(selection.np, "concatenate", real)
+    assert max(writes) <= max(chunk, len(nodes) + 1)  # data chunks, or the offsets
+    back = selection._read_ragged(tmp_path / "r.zarr", nodes)
+    for k, n in enumerate(nodes):
+        assert np.array_equal(back["points"][n], pts[k])
+        assert np.array_equal(back["triangles"][n], tri[k])
+        assert back["triangles"][n].dtype == np.int32
+
+
 def test_raw_file_x_fastest_with_spacing(tmp_path):
     f = sphere_field(20)
     f = f[:, :, :16]  # [z, y, x] with x = 16

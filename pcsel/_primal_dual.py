@@ -70,6 +70,7 @@ def centred(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def assignment(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, v: np.ndarray, *,
                tau: float = 0.0, max_iter: int = 1_000_000, match: np.ndarray | None = None,
+               stop_free: int = 0,
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Optimal perfect matching on the edges ``(rows, cols)`` of an ``n x n`` problem.
 
@@ -86,15 +87,18 @@ def assignment(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, v: np.ndarr
         Distances up to ``tau`` count as zero (rounding): after a search whose
         farthest augmenting path is that short, the next one is unlimited.
     match : (n,) int64 ndarray, optional
-        A matching to start from (the column of every row), e.g. the previous
-        optimum before the graph grew: its entries that are edges and tight
-        under the start potentials are kept (the first row of a repeated
-        column), the others start free.
+        A matching to start from (the column of every row, -1 for none), e.g.
+        the previous optimum before the graph grew: its entries that are edges
+        and tight under the start potentials are kept (the first row of a
+        repeated column), the others start free.
+    stop_free : int
+        Return as soon as at most this many rows are free (a partial matching,
+        ``-1`` on the free rows; the potentials are feasible as always).
 
     Returns
     -------
     match : (n,) int64 ndarray
-        The column of every row.
+        The column of every row (-1: free, only with ``stop_free``).
     u, v : (n,) float64 ndarray
         Potentials, centred: ``c - u - v >= 0`` on every edge and ``== 0`` on
         the matching, up to rounding.
@@ -120,7 +124,7 @@ def assignment(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, v: np.ndarr
         key = rows * n + cols
         want = np.arange(n) * n + match
         pos = np.minimum(np.searchsorted(key, want), E - 1)
-        ok = (key[pos] == want) & (rc[pos] <= max(tau, 0.0))  # tight edges only
+        ok = (match >= 0) & (match < n) & (key[pos] == want) & (rc[pos] <= max(tau, 0.0))  # tight edges
         keep = np.flatnonzero(ok)
         _, first = np.unique(match[keep], return_index=True)  # one row per column
         keep = keep[first]
@@ -131,7 +135,7 @@ def assignment(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, v: np.ndarr
     limit = np.inf
     for it in range(max_iter):
         free_cols = np.flatnonzero(match_row < 0)
-        if free_cols.size == 0:
+        if free_cols.size <= stop_free:
             return match_col, u, v, it
         # nodes 0..n-1: the rows, a matched one merged with its column; nodes
         # n..n+F-1: the free columns. Row i's edge (i, j) is an arc from node

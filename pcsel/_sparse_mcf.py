@@ -118,6 +118,14 @@ PRIMAL_DUAL_MIN = 3000
 #: basic duals then leave fewer violations than the primal-dual ones (all
 #: rounds primal-dual: 9 rounds instead of 6, no faster).
 PRIMAL_DUAL_ROUNDS = 2
+#: The first primal-dual round stops with this fraction of the rows still
+#: free: its last 1-2 % of augmentations took half its iterations (80 of 117
+#: at 10k gaussians, each a search over nearly the whole graph), and the
+#: second round, which completes the matching, has such a tail anyway. The
+#: scan after the partial round adds pairs as usual; it cannot certify.
+#: Measured (10k x 10k, 3 seeds): gaussians 2.98-3.28 s -> 2.82-2.94 s,
+#: surfaces unchanged (2.0-2.1 s).
+PRIMAL_DUAL_FIRST_FREE = 0.01
 #: Points per cell (k-d tree leaf) of the pruned certificate: target cells
 #: (``B``) of ``CELL_SIZE``, source cells (``A``) of ``SOURCE_CELL_SIZE``.
 #: The exact evaluation runs one ``cdist`` block per source cell against the
@@ -477,6 +485,9 @@ class Certificate:
 
     #: A-cells per block of the cell-pair bound matrix.
     CELL_ROWS = 256
+    #: A-cells per block of the linear bound's (cells x points) temporaries
+    #: (at 50k points: 13 MB each; whole 256-cell blocks took 0.24 GB more peak).
+    LINEAR_ROWS = 32
     #: Pairs per evaluated batch (bounds the scan's temporary memory).
     BATCH = 1 << 21
     #: Above this many pairs per A-cell evaluated, cdist blocks per A-cell
@@ -529,11 +540,13 @@ class Certificate:
             np.subtract(yc[I - lo], zc, out=Dd[:, :3])
             np.negative(dist[I - lo], out=Dd[:, 3])
             (Dd @ Xu).min(axis=1, out=S[I - lo])  # min_i <y - z, a_i> - |y - z| u_i
-        Q = yc @ self.Bl.T  # <y - z_K, b_j - z_K> + |y - z_K| v_j, max over j of K
-        Q -= self.zbl[None, :]
-        Q += dist[:, self.cell_b] * v_s[None, :]
-        S -= np.maximum.reduceat(Q, cb.start[:-1], axis=1)
-        S -= np.einsum("hkd,kd->hk", yc[:, None, :] - zc[None, :, :], zc)  # <y - z_K, z_K>
+        for h0 in range(0, hi - lo, self.LINEAR_ROWS):  # (h, m) temporaries: a few A-cells at once
+            h1 = min(h0 + self.LINEAR_ROWS, hi - lo)
+            Q = yc[h0:h1] @ self.Bl.T  # <y - z_K, b_j - z_K> + |y - z_K| v_j, max over j of K
+            Q -= self.zbl[None, :]
+            Q += dist[h0:h1, self.cell_b] * v_s[None, :]
+            S[h0:h1] -= np.maximum.reduceat(Q, cb.start[:-1], axis=1)
+            S[h0:h1] -= np.einsum("hkd,kd->hk", yc[h0:h1, None, :] - zc[None, :, :], zc)  # <y - z_K, z_K>
         # overlapping cells: the division would amplify the rounding of the
         # B-frame products (|b - z| <= radius) past the scan's margin
         tiny = dist <= 1e-3 * (ca.radius[lo:hi, None] + cb.radius[None, :])
@@ -558,7 +571,7 @@ class Certificate:
                 H = self._linear_bound(lo, hi, u_s, v_s, dist)
                 # pairs proven by the linear bound alone keep it for later scans
                 # (where it is not recomputed: that cost more than it saved)
-                won = np.flatnonzero((H > G).ravel() & (H.ravel() >= margin))
+                won = np.flatnonzero((G < margin).ravel() & (H.ravel() >= margin))
                 lin_keys.append(won + lo * ncb)
                 lin_L.append(H.ravel()[won])
                 np.maximum(G, H, out=G)
@@ -867,8 +880,11 @@ def solve_sparse(A: np.ndarray, B: np.ndarray, a: np.ndarray, b: np.ndarray,
     tol = None
     for rnd in range(1, max_rounds + 1):
         _t0 = time.perf_counter()
+        partial = False
         if matching and rnd <= PRIMAL_DUAL_ROUNDS:
             warm_match = None
+            # a partial first round needs a second primal-dual one to complete it
+            first_free = int(PRIMAL_DUAL_FIRST_FREE * n) if min(max_rounds, PRIMAL_DUAL_ROUNDS) > 1 else 0
             if rnd == 1 and v0 is None:
                 v0 = _column_min(cost - (u_lift if u0 is None else u0)[rows], cols, m)
             elif rnd > 1:
@@ -879,9 +895,11 @@ def solve_sparse(A: np.ndarray, B: np.ndarray, a: np.ndarray, b: np.ndarray,
                 v0 = np.minimum(v0, _column_min(cost - u0[rows], cols, m))
             try:
                 match, u, v, _ = _primal_dual.assignment(rows, cols, cost, v0,
-                                                         tau=TIGHT_REL * extent, match=warm_match)
+                                                         tau=TIGHT_REL * extent, match=warm_match,
+                                                         stop_free=first_free if rnd == 1 else 0)
             except RuntimeError:  # pragma: no cover - the graph holds a perfect matching
                 break
+            partial = bool(np.any(match < 0))
             fs, ft, fv = np.arange(n), match, np.full(n, a[0])
         else:
             fs, ft, fv, u, v, code = _network_simplex(a, b, rows, cols, cost, u0, v0)
@@ -903,7 +921,7 @@ def solve_sparse(A: np.ndarray, B: np.ndarray, a: np.ndarray, b: np.ndarray,
         log.append({"edges": int(rows.size), "added": int(add_r.size), "worst": worst,
                     "evaluated": cert.evaluated, "solve_s": _t1 - _t0,
                     "scan_s": time.perf_counter() - _t1})
-        if add_r.size == 0:
+        if add_r.size == 0 and not partial:
             eps = max(-worst, 0.0)
             certified = eps <= ROUND_REL * scale
             gap = duality_gap_bound(a, b, fs, ft, fv, _pair_cost(A, B, fs, ft), u, v, eps)
@@ -917,7 +935,7 @@ def solve_sparse(A: np.ndarray, B: np.ndarray, a: np.ndarray, b: np.ndarray,
         new_cost[~known] = _pair_cost(A, B, new_rows[~known], new_cols[~known])
         rows, cols, cost = new_rows, new_cols, new_cost
         u0, v0 = u, v
-    keep = fv > 0
+    keep = (fv > 0) & (ft >= 0)  # (free rows of a partial round: uncertified anyway)
     fs, ft, fv = fs[keep], ft[keep], fv[keep]
     order = np.lexsort((ft, fs))
     fs, ft, fv = fs[order], ft[order], fv[order]

@@ -122,7 +122,8 @@ def test_warm_matching_may_hold_anything():
     sparse_keep = rng.random(n * n) < 0.3
     sparse_keep[np.arange(n) * n + c] = True
     for match in (rng.integers(0, n, n), np.zeros(n, dtype=np.int64), c.copy(),
-                  rng.permutation(n)):
+                  rng.permutation(n), np.where(rng.random(n) < 0.5, -1, c),
+                  np.full(n, -1), np.full(n, n + 5)):
         for R_, C_, K_ in ((rows, cols, cost), (rows[sparse_keep], cols[sparse_keep], cost[sparse_keep])):
             m2, u2, v2, _ = assignment(R_, C_, K_, rng.normal(size=n), match=match)
             assert check_optimality(R_, C_, K_, m2, u2, v2) == pytest.approx(best, abs=1e-12)
@@ -133,6 +134,32 @@ def test_warm_matching_may_hold_anything():
     r, c = linear_sum_assignment(C0)
     m2, u2, v2, _ = assignment(rows, cols, cost, np.zeros(n), match=np.zeros(n, dtype=np.int64))
     assert check_optimality(rows, cols, cost, m2, u2, v2) == pytest.approx(C0[r, c].sum(), abs=1e-12)
+
+
+@pytest.mark.parametrize("stop", [1, 40, 150])
+def test_partial_matching_then_completed_from_it(stop):
+    """``stop_free``: a partial matching on tight edges with feasible duals; started
+    from it (free rows marked -1), the solve completes to the optimum."""
+    rng = np.random.default_rng(60 + stop)
+    n = 300
+    A, B = rng.normal(size=(n, 3)), rng.normal(size=(n, 3)) + 0.2
+    C = cdist(A, B)
+    rows, cols = _knn_graph(A, B, 3)
+    key = np.unique(np.concatenate((rows * n + cols, np.arange(n) * n + rng.permutation(n))))
+    rows, cols = key // n, key % n
+    cost = C[rows, cols]
+    match, u, v, _ = assignment(rows, cols, cost, np.zeros(n), stop_free=stop)
+    free = match < 0
+    assert 0 < free.sum() <= stop
+    assert len(set(match[~free].tolist())) == (~free).sum()  # a matching
+    rc = cost - u[rows] - v[cols]
+    assert rc.min() >= -1e-12
+    pos = np.searchsorted(rows * n + cols, np.flatnonzero(~free) * n + match[~free])
+    assert np.abs(rc[pos]).max() <= 1e-12  # on tight edges
+    full, uf, vf, _ = assignment(rows, cols, cost, np.zeros(n))
+    best = check_optimality(rows, cols, cost, full, uf, vf)
+    m2, u2, v2, _ = assignment(rows, cols, cost, v, match=match)
+    assert check_optimality(rows, cols, cost, m2, u2, v2) == pytest.approx(best, rel=1e-12)
 
 
 def test_geometric_ties_identical_and_duplicated_points():

@@ -108,6 +108,59 @@ def test_assignment_starts_with_the_primal_dual_solver(monkeypatch, name):
     assert R.min() > -1e-9
 
 
+@pytest.mark.parametrize("name", ["gaussians", "identical"])
+def test_partial_first_round_is_completed_before_certifying(monkeypatch, name):
+    """A first primal-dual round that stops with free rows never certifies itself: the
+    second completes the matching (also when the scan adds nothing), then the proof."""
+    monkeypatch.setattr(_sparse_mcf, "PRIMAL_DUAL_MIN", 1100)
+    monkeypatch.setattr(_sparse_mcf, "PRIMAL_DUAL_FIRST_FREE", 0.4)
+    rng = np.random.default_rng(33)
+    A = rng.normal(size=(1200, 3))
+    B = A.copy() if name == "identical" else 1.1 * rng.normal(size=(1200, 3)) + 0.2
+    calls = []
+    real = _primal_dual.assignment
+
+    def spy(*args, **kw):
+        out = real(*args, **kw)
+        calls.append(int((out[0] < 0).sum()))
+        return out
+
+    monkeypatch.setattr(_primal_dual, "assignment", spy)
+    sparse = transport_plan(A, B, method="sparse")
+    assert calls[0] > 0 and calls[-1] == 0 and len(calls) == 2
+    assert sparse.certified and sparse.method == "sparse"
+    if name == "identical":
+        assert sparse.cost == pytest.approx(0.0, abs=1e-12)
+    else:
+        assert sparse.cost == pytest.approx(transport_plan(A, B, method="dense").cost, rel=REL)
+    check_plan(sparse, A, B, *uniform(1200, 1200))
+
+
+def test_partial_first_round_without_additions_is_still_completed(monkeypatch):
+    """Even when the scan after a partial first round adds nothing, the matching is
+    completed (second round on the same graph) before anything is certified."""
+    monkeypatch.setattr(_sparse_mcf, "PRIMAL_DUAL_MIN", 1100)
+    monkeypatch.setattr(_sparse_mcf, "PRIMAL_DUAL_FIRST_FREE", 0.4)
+    real_scan = _sparse_mcf.Certificate.scan
+    scans = []
+
+    def first_adds_nothing(self, u, v, tol):
+        worst, r, c = real_scan(self, u, v, tol)
+        scans.append(r.size)
+        if len(scans) == 1:
+            return worst, r[:0], c[:0]
+        return worst, r, c
+
+    monkeypatch.setattr(_sparse_mcf.Certificate, "scan", first_adds_nothing)
+    rng = np.random.default_rng(34)
+    A, B = rng.normal(size=(1200, 3)), 1.1 * rng.normal(size=(1200, 3)) + 0.2
+    sparse = transport_plan(A, B, method="sparse")
+    assert len(scans) >= 2
+    assert sparse.certified and sparse.method == "sparse"
+    assert sparse.cost == pytest.approx(transport_plan(A, B, method="dense").cost, rel=REL)
+    check_plan(sparse, A, B, *uniform(1200, 1200))
+
+
 def test_primal_dual_first_solve_from_a_previous_window(monkeypatch):
     """A warm start (the previous window's source potentials) seeds the primal-dual solve."""
     monkeypatch.setattr(_sparse_mcf, "PRIMAL_DUAL_MIN", 1100)

@@ -38,11 +38,12 @@ bound on the plan's distance to the optimum (weak duality,
 :func:`duality_gap_bound`): ``eps * total mass`` plus the primal-dual
 residual, ``eps`` the largest violation over all pairs.
 
-Measured (2 shared cores, 10k x 10k points; a whole certified solve 2.2 s
-for sphere vs ellipsoid, 3.0 s for gaussians): setup 0.5-0.6 s (of it the
-2500-point coarse level 0.4-0.5 s); the first solve 0.54 / 0.8 s and the
-second 0.28 / 0.54 s (primal-dual; the network simplex took 1.3-1.5 s and
-0.57 / 0.98 s); the later solves 0.4 / 0.5 s; the scans 0.35 / 0.45 s.
+Measured (2 shared cores, 10k x 10k points; a whole certified solve 2.0 s
+for sphere vs ellipsoid, 2.9-3.2 s for gaussians): setup 0.5 / 0.6 s (of it
+the 2500-point coarse level 0.4-0.5 s); the first solve 0.3 / 0.43 s (primal-
+dual, stopped with 1 % of the rows free; the network simplex took 1.3-1.7 s on
+the same graph) and the second 0.43 / 0.65 s (primal-dual, completing it);
+the later solves 0.35 / 0.6 s; the scans 0.35 / 0.45 s.
 Euclidean (W1) plans are degenerate, so the coarse plan predicts only about
 60 % of the fine support (the first graph's optimum is 0.15 % above the true
 one) and the certificate takes 6-7 rounds (scans: 0.12 / 0.2 s for the first,
@@ -138,7 +139,7 @@ CELL_SIZE = 16
 SOURCE_CELL_SIZE = 128
 #: The first scan (no kept bounds yet) also bounds every cell pair by a
 #: supporting hyperplane of the norm (:meth:`Certificate._linear_bound`).
-#: Measured at 10k x 10k gaussians: first scan 0.39 s -> 0.19 s (with the
+#: Measured at 10k x 10k gaussians: first scan 0.39 s -> 0.2 s (with the
 #: violators' extraction made faster at the same time).
 LINEAR_BOUND = True
 

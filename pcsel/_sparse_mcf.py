@@ -872,6 +872,9 @@ def solve_sparse(A: np.ndarray, B: np.ndarray, a: np.ndarray, b: np.ndarray,
                 and np.all(a_units == 1) and np.all(b_units == 1))
     log.append({"setup_s": time.perf_counter() - _t, "edges": int(rows.size),
                 "first_solver": "primal-dual" if matching else "network simplex"})
+    # the first primal-dual round may stop early only if a second one completes it
+    first_free = (int(PRIMAL_DUAL_FIRST_FREE * n)
+                  if matching and min(max_rounds, PRIMAL_DUAL_ROUNDS) > 1 else 0)
     worst = -np.inf
     empty = np.empty(0, dtype=np.int64)
     fs, ft, fv, u, v = empty, empty, np.empty(0), np.zeros(n), np.zeros(m)
@@ -884,8 +887,6 @@ def solve_sparse(A: np.ndarray, B: np.ndarray, a: np.ndarray, b: np.ndarray,
         partial = False
         if matching and rnd <= PRIMAL_DUAL_ROUNDS:
             warm_match = None
-            # a partial first round needs a second primal-dual one to complete it
-            first_free = int(PRIMAL_DUAL_FIRST_FREE * n) if min(max_rounds, PRIMAL_DUAL_ROUNDS) > 1 else 0
             if rnd == 1 and v0 is None:
                 v0 = _column_min(cost - (u_lift if u0 is None else u0)[rows], cols, m)
             elif rnd > 1:

@@ -1,4 +1,11 @@
-"""The ``pcsel`` command line: each command parses, calls one API function, prints a summary."""
+"""The ``pcsel`` command line: each command parses, calls one API function, prints a summary.
+
+Start-up is kept cheap: at module level only the standard library, typer, rich
+and :mod:`pcsel.errors` are imported; each command imports the stages it runs
+(NumPy, SciPy, POT, Open3D, VTK, ...) in its body, so ``pcsel --help``,
+``pcsel --version`` and ``pcsel COMMAND --help`` load none of them
+(tests/test_startup.py checks this).
+"""
 
 from __future__ import annotations
 
@@ -11,7 +18,6 @@ from typing import Annotated, Optional
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from . import __version__
 from .errors import PcselError
@@ -135,6 +141,8 @@ class _StageProgress:
     """A rich progress bar per pipeline stage."""
 
     def __init__(self, enabled: bool):
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
         self.bar = Progress(TextColumn("{task.description:<11}"), BarColumn(), MofNCompleteColumn(),
                             TimeElapsedColumn(), console=err, transient=False, disable=not enabled)
         self.tasks: dict[str, int] = {}

@@ -34,7 +34,6 @@ import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from pathlib import Path
 
 import numpy as np
 from scipy import ndimage, sparse
@@ -44,12 +43,12 @@ from .components import Component
 from .errors import ParameterError, check_int
 from .isosurface import Volume
 from .matching import Node
+from .options import METHODS
 
 __all__ = ["METHODS", "ContourTree", "contour_tree", "distance_fields", "surface_distance_fields",
-           "similarity_map", "similarity_representatives", "input_volumes", "with_baselines"]
+           "similarity_map", "similarity_representatives", "with_baselines"]
 
 #: Selection methods of :func:`pcsel.select`: pcsel's own and the two baselines.
-METHODS = ("pcsel", "contour-tree", "similarity-map")
 
 #: Voxel connectivity of the regions {f > v} (26) and {f <= v} (6): a
 #: complementary pair, so the two kinds of regions never cross each other.
@@ -686,49 +685,7 @@ def similarity_representatives(sim: np.ndarray, count: int) -> list[int]:
 
 # ----------------------------------------------------------------------------- inputs
 
-def input_volumes(source, kind: str, n_levels: int, *, spacing=None, shape=None, dtype=None,
-                  byteorder: str = "little") -> list[Volume] | None:
-    """The volume of every level of a volume input (None for surface inputs).
-
-    Re-reads what :func:`pcsel.inputs.resolve_input` read: the one volume of
-    an isovalue sweep (repeated), or the volumes of a time series.
-    """
-    from . import datasets
-    from .inputs import _as_volume
-    from .io import list_folder, read_volume
-
-    read_kw = dict(shape=shape, dtype=dtype, byteorder=byteorder, spacing=spacing)
-    if kind == "surfaces":
-        return None
-    if isinstance(source, (str, Path)) and not Path(source).exists() and str(source) in datasets.DATASETS:
-        got = datasets.load(str(source))
-        vols = got if isinstance(got, list) else [got] * n_levels
-    elif kind == "isovalues":
-        if isinstance(source, (str, Path)):
-            vols = [read_volume(Path(source), **read_kw)] * n_levels
-        else:
-            vols = [_as_volume(source, spacing)] * n_levels
-    elif isinstance(source, (str, Path)):
-        folder = list_folder(Path(source))
-        vols = [read_volume(files[0], **read_kw) for _, _, files in folder.levels]
-    else:
-        vols = [_as_volume(s, spacing) for s in source]
-    return vols if len(vols) == n_levels else None
-
-
-def _isovalues_of(sel, volumes) -> list[float]:
-    from . import datasets
-
-    if sel.parameters.get("kind") == "time-series":
-        iso = sel.parameters.get("isovalue")
-        if iso is None:
-            iso = datasets.defaults(str(sel.parameters.get("source"))).get("isovalue")
-        return [float(iso)] * len(sel.levels)
-    return [float(lv["value"]) for lv in sel.levels]
-
-
-def with_baselines(sel, method: str, source, *, count: int | None = None, spacing=None, shape=None,
-                   dtype=None, byteorder: str = "little"):
+def with_baselines(sel, method: str, volumes=None, isovalues=None, *, count: int | None = None):
     """Record the baselines in ``sel.baselines``; for a baseline ``method`` make it the selection.
 
     Parameters
@@ -737,8 +694,11 @@ def with_baselines(sel, method: str, source, *, count: int | None = None, spacin
         pcsel's selection (its levels, components and surfaces are reused).
     method : {"pcsel", "contour-tree", "similarity-map"}
         Which method's representatives the returned selection carries.
-    source, spacing, shape, dtype, byteorder
-        The input, as given to :func:`pcsel.select` (to re-read its volumes).
+    volumes : list of Volume, or a callable returning it, optional
+        The volume of every level (:meth:`pcsel.inputs.InputSet.volumes`);
+        None for surface inputs.
+    isovalues : list of float, optional
+        The isovalue of every level of a volume input.
     count : int, optional
         Levels the similarity map selects; default: as many levels as pcsel's
         representatives lie on (the same budget).
@@ -756,8 +716,7 @@ def with_baselines(sel, method: str, source, *, count: int | None = None, spacin
                              f"{', '.join(repr(m) for m in METHODS)}. Got {method!r} instead.")
     params = dict(sel.parameters, method=method)
     try:
-        base = _baselines(sel, method, source, count, dict(spacing=spacing, shape=shape, dtype=dtype,
-                                                           byteorder=byteorder))
+        base = _baselines(sel, method, volumes() if callable(volumes) else volumes, isovalues, count)
     except Exception as exc:  # recording the comparison must never break pcsel's own run
         if method != "pcsel":
             raise
@@ -769,13 +728,11 @@ def with_baselines(sel, method: str, source, *, count: int | None = None, spacin
     return replace(sel, baselines=base, representatives=list(base[method]), parameters=params)
 
 
-def _baselines(sel, method: str, source, count, read_kw: dict) -> dict:
+def _baselines(sel, method: str, volumes, isovalues, count) -> dict:
     n = len(sel.levels)
     comps = [[sel.surfaces[(i, k)] for k in range(sel.levels[i]["components"])] for i in range(n)]
-    volumes = input_volumes(source, sel.parameters.get("kind"), n, **read_kw)
     base: dict[str, list] = dict(sel.baselines)
-    if volumes is not None:
-        isovalues = _isovalues_of(sel, volumes)
+    if volumes is not None and len(volumes) == n:
         base["contour-tree"] = contour_tree(volumes, isovalues, comps).representatives
         fields = distance_fields(volumes, isovalues)
     else:

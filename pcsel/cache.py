@@ -61,6 +61,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ParameterError
+from .stages import STAGES as _REGISTRY
 
 __all__ = [
     "COMPUTED",
@@ -84,40 +85,11 @@ __all__ = [
 #: Environment variable naming the default cache location.
 ENV_VAR = "PCSEL_CACHE"
 
-#: Explicit version of every stage: bump one to invalidate its entries by hand.
-STAGE_VERSIONS: dict[str, int] = {
-    "levels": 2,       # isosurface + components of one level (meshes, CSR) and its notes
-    "clouds": 1,       # coarse or dense clouds of one level (CSR)
-    "table": 1,        # coarse MCF distances between two consecutive levels
-    "refinement": 1,   # segments of one path at one epsilon
-    "plan": 2,         # transport plan of one refinement window (f, l); 2: stores the gap bound
-    "deviation": 1,    # Hausdorff distance of one node to one interpolate
-    "baselines": 1,    # contour tree and similarity map of the levels (pcsel.baselines)
-}
+#: Explicit version of every stage (derived from the registry, :data:`pcsel.stages.STAGES`).
+STAGE_VERSIONS: dict[str, int] = {name: st.version for name, st in _REGISTRY.items()}
 
 #: Stages in display order.
-STAGES = tuple(STAGE_VERSIONS)
-
-#: Modules whose source each stage runs (hashed into its key).
-_STAGE_CODE: dict[str, tuple[str, ...]] = {
-    "levels": ("pcsel.isosurface", "pcsel.components", "pcsel.inputs", "pcsel.io"),
-    "clouds": ("pcsel.sampling",),
-    "table": ("pcsel.transport", "pcsel._sparse_mcf"),
-    "refinement": ("pcsel.refinement", "pcsel.interpolation", "pcsel.hausdorff",
-                   "pcsel.transport", "pcsel._sparse_mcf"),
-    "plan": ("pcsel.transport", "pcsel._sparse_mcf"),
-    "deviation": ("pcsel.hausdorff",),
-    "baselines": ("pcsel.baselines", "pcsel.inputs", "pcsel.io", "pcsel.isosurface"),
-}
-_STAGE_LIBS: dict[str, tuple[str, ...]] = {
-    "levels": ("numpy", "scipy", "skimage", "open3d"),
-    "clouds": ("numpy", "open3d"),
-    "table": ("numpy", "scipy", "ot"),
-    "refinement": ("numpy", "scipy", "ot", "open3d"),
-    "plan": ("numpy", "scipy", "ot"),
-    "deviation": ("numpy", "open3d"),
-    "baselines": ("numpy", "scipy"),
-}
+STAGES = tuple(_REGISTRY)
 
 #: Stage computations done in this process (stage -> count); tests read it.
 COMPUTED: Counter = Counter()
@@ -188,13 +160,13 @@ def code_fingerprint(stage: str) -> str:
         import importlib
 
         parts = []
-        for name in _STAGE_CODE.get(stage, ()):
+        for name in _REGISTRY[stage].code:
             try:
                 mod = importlib.import_module(name)
                 parts.append(name + "\0" + inspect.getsource(mod))
             except (ImportError, OSError, TypeError):
                 parts.append(name + "\0<absent>")
-        for lib in _STAGE_LIBS.get(stage, ()):
+        for lib in _REGISTRY[stage].libs:
             try:
                 parts.append(lib + "\0" + str(importlib.import_module(lib).__version__))
             except (ImportError, AttributeError):

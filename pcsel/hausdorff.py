@@ -16,6 +16,10 @@ __all__ = ["hausdorff", "directed_hausdorff", "nearest_distances", "CloudTree", 
 
 
 def _o3d_cloud(points: np.ndarray) -> o3d.geometry.PointCloud:
+    """An Open3D cloud of ``points`` (copied when read-only: Open3D refuses read-only buffers,
+    and arrays read back from the cache or a memory map are read-only)."""
+    if not points.flags.writeable:
+        points = np.array(points)
     return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
 
 

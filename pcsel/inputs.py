@@ -3,8 +3,19 @@
 :func:`resolve_input` accepts a 3-D array or :class:`~pcsel.isosurface.Volume`
 (an isovalue sweep), a volume file, a built-in data set name, a folder of
 volumes (a time series with one isovalue), a folder of meshes / point clouds,
-or an in-memory list of levels. Each level becomes a *builder*: a callable
-``(min_area) -> (components, dropped_areas)`` run by the pipeline.
+or an in-memory list of levels. This module is the one place that decides
+what an input is. Its :class:`InputSet` gives everything the rest of a run
+needs of the input, worked out once:
+
+- a *builder* per level: a callable ``(min_area) -> (components,
+  dropped_areas, notes)`` run by the pipeline (in any process);
+- the content fingerprint of every level, for the cache keys
+  (:meth:`InputSet.fingerprints`, hashed on first use);
+- for volume inputs, every level's volume and isovalue, for the baselines
+  (:meth:`InputSet.volumes`): the volume already read for a sweep, the
+  arrays themselves for an in-memory series; a folder series reads its
+  files there (the level builders read them in the workers);
+- the unit of epsilon and the area unit of the default ``min_area``.
 """
 
 from __future__ import annotations
@@ -16,11 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .cache import fingerprint_array, fingerprint_bytes, fingerprint_path, fingerprint_volume
 from .components import Component, split_components
 from .errors import InputError, ParameterError, check_int
 from .io import CLOUD_SUFFIXES, MESH_SUFFIXES, check_volume_memory, list_folder, memory_limit, read_surface_file, read_volume, volume_suffix
 from .isosurface import Volume, isosurface_mesh
 from .level import sweep_isovalues
+from .options import LevelOptions, ReadOptions
 
 __all__ = ["InputSet", "VolumeLevel", "resolve_input", "level_components"]
 
@@ -40,16 +53,19 @@ class InputSet:
         The generating parameter of every level.
     sources : list of str
         Where every level comes from.
-    builders : list of callable (min_area) -> (components, dropped)
-        Builds one level's components.
+    builders : list of callable (min_area) -> (components, dropped, notes)
+        Builds one level's components; ``notes``: what the user should know
+        about that level (NaN vertices dropped, ...).
     unit : float
         Length of one epsilon unit in world units (cell size, or 1).
     cell_area : float
         Area unit for the default ``min_area`` (0 for surfaces).
     notes : list of str
-        What the user should know about the input (NaN voxels masked, points
-        dropped, isovalues outside the data range); builders append to it as
-        they run, the pipeline copies it into ``Selection.notes``.
+        What the user should know about the input as a whole (NaN voxels
+        masked, points dropped, isovalues outside the data range); the
+        pipeline copies it, then the builders' notes, into ``Selection.notes``.
+    isovalues : list of float or None
+        The isovalue of every level of a volume input (None for surfaces).
     """
 
     kind: str
@@ -60,6 +76,26 @@ class InputSet:
     unit: float
     cell_area: float
     notes: list = field(default_factory=list)
+    isovalues: list | None = None
+    _fingerprints: object = field(default=None, repr=False)
+    _volumes: object = field(default=None, repr=False)
+
+    def fingerprints(self) -> list[str]:
+        """Content fingerprint of every level (for cache keys), computed on first use.
+
+        Volumes: hash of the volume (or its file) + the level's isovalue, so
+        adding isovalues leaves the other levels' keys alone; folders: hash of
+        each level's own files; in-memory lists: hash of each item.
+        """
+        got = self.__dict__.get("_fps")
+        if got is None:
+            got = list(self._fingerprints())
+            self.__dict__["_fps"] = got
+        return got
+
+    def volumes(self) -> list[Volume] | None:
+        """The volume of every level of a volume input (None for surface inputs)."""
+        return None if self._volumes is None else list(self._volumes())
 
 
 def _as_volume(obj, spacing, where: str = "<array>") -> Volume:
@@ -77,15 +113,7 @@ def _as_volume(obj, spacing, where: str = "<array>") -> Volume:
         raise InputError(f"{where}: a volume must hold real numbers, got dtype {arr.dtype}.")
     if isinstance(obj, Volume):
         return obj
-    if spacing is None:
-        spacing = (1.0, 1.0, 1.0)
-    try:
-        sp = tuple(float(s) for s in (spacing.split(",") if isinstance(spacing, str) else spacing))
-    except (TypeError, ValueError):
-        sp = ()
-    if len(sp) != 3 or not all(math.isfinite(s) and s > 0 for s in sp):
-        raise ParameterError(f"The 'spacing' parameter of select must be three numbers > 0. Got {spacing!r} instead.")
-    return Volume(arr, sp)
+    return Volume(arr, (1.0, 1.0, 1.0) if spacing is None else spacing)
 
 
 def _check_volume(volume: Volume, max_memory, loaded: bool) -> None:
@@ -162,39 +190,46 @@ class VolumeLevel:
     isovalue: float
 
     def __call__(self, min_area: float):
-        return level_components(self.volume, self.isovalue, min_area)
+        comps, dropped = level_components(self.volume, self.isovalue, min_area)
+        return comps, dropped, []
 
     def on(self, volume: Volume) -> "VolumeLevel":
         """The same level on another copy of the volume."""
         return VolumeLevel(volume, self.isovalue)
 
 
-def _file_volume_builder(path: Path, isovalue: float, read_kw: dict, expect: tuple, notes: list):
+def _read_frame(path: Path, read_kw: dict, expect: tuple) -> Volume:
+    """One volume of a folder time series, checked against the series' first."""
+    vol = read_volume(path, **read_kw)
+    if (vol.data.shape, vol.spacing) != expect:
+        raise InputError(f"{path}: shape {vol.data.shape} / spacing {vol.spacing} differ from the "
+                         f"series' first volume ({expect[0]} / {expect[1]}).")
+    return vol
+
+
+def _file_volume_builder(path: Path, isovalue: float, read_kw: dict, expect: tuple):
     def build(min_area: float):
-        vol = read_volume(path, **read_kw)
-        if (vol.data.shape, vol.spacing) != expect:
-            raise InputError(f"{path}: shape {vol.data.shape} / spacing {vol.spacing} differ from the "
-                             f"series' first volume ({expect[0]} / {expect[1]}).")
+        vol = _read_frame(path, read_kw, expect)
         note = _nan_note(vol)
-        if note and note not in notes:
-            notes.append(note)
-        return level_components(vol, isovalue, min_area)
+        comps, dropped = level_components(vol, isovalue, min_area)
+        return comps, dropped, [note] if note else []
     return build
 
 
-def _surface_builder(files: Sequence[Path], notes: list):
+def _surface_builder(files: Sequence[Path]):
     def build(min_area: float):
         comps: list[Component] = []
         dropped: list[float] = []
+        notes: list[str] = []
         for f in files:
             c, d = read_surface_file(f, min_area, notes)
             comps += c
             dropped += d
-        return comps, dropped
+        return comps, dropped, notes
     return build
 
 
-def _level_item_builder(item, where: str, notes: list):
+def _level_item_builder(item, where: str):
     """Components of one in-memory level: a cloud, a (vertices, triangles) mesh, or a list of those."""
     from .io import _cloud, _mesh_components
 
@@ -213,66 +248,77 @@ def _level_item_builder(item, where: str, notes: list):
                     not (np.issubdtype(t.dtype, np.integer) or t.size == 0):
                 raise InputError(f"{where}: a mesh must be (vertices (V,3), triangles (T,3) integers).")
             if t.shape[0] == 0:
-                return ([_cloud(where, v, notes)] if v.shape[0] else []), []
-            return _mesh_components(where, v, t.astype(np.int64), min_area, notes)
+                return ([_cloud(where, v, None)] if v.shape[0] else []), []
+            return _mesh_components(where, v, t.astype(np.int64), min_area, None)
         try:
             pts = np.asarray(obj, dtype=np.float64)
         except (TypeError, ValueError):
             raise InputError(f"{where}: a point cloud must be a non-empty (N, 3) array of numbers.") from None
         if pts.ndim == 2 and pts.shape == (0, 3):
             return [], []  # an empty level: data, not an error
-        return [_cloud(where, pts, notes)], []
+        return [_cloud(where, pts, None)], []
 
-    def build(min_area: float):
+    def build(min_area: float):  # its notes are found before any builder runs (_in_memory_notes)
         parts = item if isinstance(item, list) and _ndim(item) != 2 else [item]
         comps, dropped = [], []
         for p in parts:
             c, d = one(p, min_area)
             comps += c
             dropped += d
-        return comps, dropped
+        return comps, dropped, []
     return build
 
 
-def resolve_input(source, *, levels=None, isovalues=None, value_range=None, isovalue=None,
-                  spacing=None, shape=None, dtype=None, byteorder="little", max_memory=None) -> InputSet:
-    """Turn what the user gave into an :class:`InputSet` (see :func:`select`).
+def resolve_input(source, level_options: LevelOptions | None = None, read: ReadOptions | None = None,
+                  **options) -> InputSet:
+    """Turn what the user gave into an :class:`InputSet` (see :func:`pcsel.select`).
 
-    ``max_memory`` (bytes, ``"8G"`` or ``"unlimited"``; default 80 % of the
-    available memory) refuses volumes whose estimated peak memory is larger,
-    before they are read.
+    Parameters
+    ----------
+    source
+        As :func:`pcsel.select`'s ``source``.
+    level_options, read : LevelOptions, ReadOptions, optional
+        Which levels, and how to read the input; built from ``options``
+        (:func:`pcsel.select`'s keyword arguments of those groups) when not given.
     """
+    if level_options is None:
+        level_options = LevelOptions(**{k: options.pop(k) for k in list(options) if k in _LEVEL_FIELDS})
+    if read is None:
+        read = ReadOptions(**options)
+    elif options:
+        raise TypeError(f"resolve_input() got unexpected keyword arguments {sorted(options)}")
+    lv = level_options
+    return _resolve(source, lv.levels, lv.isovalues, lv.value_range, lv.isovalue, read)
+
+
+_LEVEL_FIELDS = ("levels", "isovalues", "value_range", "isovalue", "min_area")
+
+
+def _resolve(source, levels, isovalues, value_range, isovalue, read: ReadOptions) -> InputSet:
     from . import datasets
 
-    memory_limit(max_memory)  # validates
-    read_kw = dict(shape=shape, dtype=dtype, byteorder=byteorder, spacing=spacing, max_memory=max_memory)
+    memory_limit(read.max_memory)  # validates
+    read_kw = read.read_kw()
+    max_memory = read.max_memory
     # in-memory sequences: levels of surfaces, or a time series of volumes
     if isinstance(source, (list, tuple)) and not (isinstance(source, tuple) and len(source) == 2
                                                   and np.ndim(source[1]) == 2 and np.ndim(source[0]) == 2):
         if len(source) == 0:
             raise InputError("<levels>: the list of levels is empty.")
         if all(isinstance(s, Volume) or _ndim(s) == 3 for s in source):
-            vols = [_as_volume(s, spacing, f"<volume {i}>") for i, s in enumerate(source)]
-            iso = _time_series_isovalue(isovalue, levels, isovalues, "<volumes>")
-            notes = []
-            for i, v in enumerate(vols):
-                if (v.data.shape, v.spacing) != (vols[0].data.shape, vols[0].spacing):
-                    raise InputError(f"<volume {i}>: shape {v.data.shape} / spacing {v.spacing} differ from "
-                                     f"the series' first volume ({vols[0].data.shape} / {vols[0].spacing}).")
-                _check_volume(v, max_memory, loaded=True)
-                note = _nan_note(v)
-                if note:
-                    notes.append(note)
-            return InputSet("time-series", "<volumes>", [float(i) for i in range(len(vols))],
-                            [f"<volume {i}>" for i in range(len(vols))],
-                            [VolumeLevel(v, iso) for v in vols], vols[0].cell_size, vols[0].cell_size ** 2,
-                            notes)
+            vols = [_as_volume(s, read.spacing, f"<volume {i}>") for i, s in enumerate(source)]
+            return _series_input(vols, isovalue, levels, isovalues, max_memory)
         _no_sweep(levels, isovalues, value_range, isovalue, "a list of surfaces")
         notes = _in_memory_notes(source)  # here, not in the builders: those may run in other processes
-        return InputSet("surfaces", "<levels>", [float(i) for i in range(len(source))],
-                        [f"<level {i}>" for i in range(len(source))],
-                        [_level_item_builder(s, f"<level {i}>", None) for i, s in enumerate(source)], 1.0, 0.0,
-                        notes)
+        items = list(source)
+
+        def item_fps():
+            return [fingerprint_bytes(b"surfaces", str(i).encode(), _hash_item(item).encode())
+                    for i, item in enumerate(items)]
+        return InputSet("surfaces", "<levels>", [float(i) for i in range(len(items))],
+                        [f"<level {i}>" for i in range(len(items))],
+                        [_level_item_builder(s, f"<level {i}>") for i, s in enumerate(items)], 1.0, 0.0,
+                        notes, None, item_fps)
     if isinstance(source, (str, Path)):
         path = Path(source)
         if not path.exists():
@@ -282,40 +328,88 @@ def resolve_input(source, *, levels=None, isovalues=None, value_range=None, isov
                 if isinstance(got, list):  # a time series (5jets)
                     if isovalue is None and levels is None and isovalues is None:
                         isovalue = dflt.get("isovalue")
-                    inp = resolve_input(got, levels=levels, isovalues=isovalues, isovalue=isovalue)
+                    inp = _series_input(got, isovalue, levels, isovalues, max_memory)
                     return replace(inp, source=name, sources=[f"{name}[{i}]" for i in range(len(got))])
                 if value_range is None and isovalues is None and isovalue is None:
                     value_range = dflt.get("value_range")
-                return _volume_input(got, name, levels, isovalues, value_range, isovalue)
+                return _volume_input(got, name, levels, isovalues, value_range, isovalue,
+                                     base=lambda: "dataset:" + fingerprint_volume(got))
             raise InputError(f"{source}: no such file or folder, and not a built-in data set "
                              f"({', '.join(datasets.names())}).")
         if path.is_dir() and volume_suffix(path) != ".zarr":
-            folder = list_folder(path)
-            if folder.kind == "time-series":
-                iso = _time_series_isovalue(isovalue, levels, isovalues, str(path))
-                first = read_volume(folder.levels[0][2][0], **read_kw)
-                _check_volume(first, max_memory, loaded=True)
-                expect = (first.data.shape, first.spacing)
-                notes = []
-                builders = [_file_volume_builder(files[0], iso, read_kw, expect, notes)
-                            for _, _, files in folder.levels]
-                return InputSet("time-series", str(path), [v for v, _, _ in folder.levels],
-                                [s for _, s, _ in folder.levels], builders, first.cell_size, first.cell_size ** 2,
-                                notes)
-            _no_sweep(levels, isovalues, value_range, isovalue, "a folder of surfaces")
-            notes = []
-            return InputSet("surfaces", str(path), [v for v, _, _ in folder.levels],
-                            [s for _, s, _ in folder.levels],
-                            [_surface_builder(files, notes) for _, _, files in folder.levels], 1.0, 0.0, notes)
+            return _folder_input(path, levels, isovalues, value_range, isovalue, read)
         if volume_suffix(path) is None and path.suffix.lower() in SURFACE_SUFFIXES:
             raise InputError(f"{path}: one surface file is one level; give a folder of meshes / point clouds "
                              f"(one level per file, or per sub-folder).")
         vol = read_volume(path, **read_kw)
         _check_volume(vol, max_memory, loaded=True)
-        return _volume_input(vol, str(path), levels, isovalues, value_range, isovalue)
-    vol = _as_volume(source, spacing)
+        return _volume_input(vol, str(path), levels, isovalues, value_range, isovalue,
+                             base=lambda: "file:" + fingerprint_path(path) + ":" + repr(read.key()))
+    vol = _as_volume(source, read.spacing)
     _check_volume(vol, max_memory, loaded=True)
-    return _volume_input(vol, "<array>", levels, isovalues, value_range, isovalue)
+    return _volume_input(vol, "<array>", levels, isovalues, value_range, isovalue,
+                         base=lambda: "volume:" + fingerprint_volume(vol))
+
+
+def _series_input(vols: list[Volume], isovalue, levels, isovalues, max_memory) -> InputSet:
+    """An in-memory time series of volumes at one isovalue."""
+    iso = _time_series_isovalue(isovalue, levels, isovalues, "<volumes>")
+    notes = []
+    for i, v in enumerate(vols):
+        if (v.data.shape, v.spacing) != (vols[0].data.shape, vols[0].spacing):
+            raise InputError(f"<volume {i}>: shape {v.data.shape} / spacing {v.spacing} differ from "
+                             f"the series' first volume ({vols[0].data.shape} / {vols[0].spacing}).")
+        _check_volume(v, max_memory, loaded=True)
+        note = _nan_note(v)
+        if note:
+            notes.append(note)
+
+    def fps():
+        return [fingerprint_bytes(b"time-series", str(i).encode(),
+                                  (fingerprint_volume(v) + repr(float(iso))).encode()) for i, v in enumerate(vols)]
+    return InputSet("time-series", "<volumes>", [float(i) for i in range(len(vols))],
+                    [f"<volume {i}>" for i in range(len(vols))],
+                    [VolumeLevel(v, iso) for v in vols], vols[0].cell_size, vols[0].cell_size ** 2,
+                    notes, [iso] * len(vols), fps, lambda: vols)
+
+
+def _folder_input(path: Path, levels, isovalues, value_range, isovalue, read: ReadOptions) -> InputSet:
+    """A folder: a time series of volume files, or levels of surface files."""
+    folder = list_folder(path)
+    read_kw = read.read_kw()
+
+    def fps(kind: str, iso):
+        return [fingerprint_bytes(kind.encode(), repr(float(value)).encode(), repr(read.key()).encode(),
+                                  repr(iso).encode(), *(fingerprint_path(f).encode() for f in files))
+                for value, _where, files in folder.levels]
+    if folder.kind == "time-series":
+        iso = _time_series_isovalue(isovalue, levels, isovalues, str(path))
+        first = read_volume(folder.levels[0][2][0], **read_kw)
+        _check_volume(first, max_memory=read.max_memory, loaded=True)
+        expect = (first.data.shape, first.spacing)
+        builders = [_file_volume_builder(files[0], iso, read_kw, expect) for _, _, files in folder.levels]
+
+        def volumes():  # the baselines read the series' files here; the builders read them in the workers
+            return [first] + [_read_frame(files[0], read_kw, expect) for _, _, files in folder.levels[1:]]
+        return InputSet("time-series", str(path), [v for v, _, _ in folder.levels],
+                        [s for _, s, _ in folder.levels], builders, first.cell_size, first.cell_size ** 2,
+                        [], [iso] * len(builders), lambda: fps("time-series", iso), volumes)
+    _no_sweep(levels, isovalues, value_range, isovalue, "a folder of surfaces")
+    return InputSet("surfaces", str(path), [v for v, _, _ in folder.levels],
+                    [s for _, s, _ in folder.levels],
+                    [_surface_builder(files) for _, _, files in folder.levels], 1.0, 0.0, [], None,
+                    lambda: fps("surfaces", None))
+
+
+def _hash_item(item) -> str:
+    """Content hash of an in-memory level: a cloud, a mesh tuple, a Component or a list of those."""
+    if isinstance(item, Component):
+        return "C" + fingerprint_array(item.vertices) + fingerprint_array(item.triangles) + repr(item.area)
+    if isinstance(item, tuple):
+        return "T(" + ",".join(_hash_item(x) for x in item) + ")"
+    if isinstance(item, list):
+        return "L[" + ",".join(_hash_item(x) for x in item) + "]"
+    return "A" + fingerprint_array(np.asarray(item))
 
 
 def _in_memory_notes(source) -> list[str]:
@@ -346,7 +440,8 @@ def _ndim(obj) -> int:
         return -1
 
 
-def _volume_input(volume: Volume, source: str, levels, isovalues, value_range, isovalue) -> InputSet:
+def _volume_input(volume: Volume, source: str, levels, isovalues, value_range, isovalue, *, base) -> InputSet:
+    """An isovalue sweep of one volume; ``base()``: the content hash of the volume (or its file)."""
     if isovalue is not None:
         if isovalues is not None or levels is not None:
             raise ParameterError("Give 'isovalue' (one level) or 'levels'/'isovalues' to select, not both.")
@@ -357,8 +452,13 @@ def _volume_input(volume: Volume, source: str, levels, isovalues, value_range, i
                                  f"Got {isovalue!r} instead.") from None
     vals = _sweep_values(volume, levels, isovalues, value_range)
     notes = [n for n in [_nan_note(volume)] if n] + (_range_notes(volume, vals) if isovalues is not None else [])
+
+    def fps():
+        b = base()
+        return [fingerprint_bytes(b.encode(), repr(float(v)).encode()) for v in vals]
     return InputSet("isovalues", source, vals, [f"isovalue {v:.6g}" for v in vals],
-                    [VolumeLevel(volume, v) for v in vals], volume.cell_size, volume.cell_size ** 2, notes)
+                    [VolumeLevel(volume, v) for v in vals], volume.cell_size, volume.cell_size ** 2, notes,
+                    list(vals), fps, lambda: [volume] * len(vals))
 
 
 def _time_series_isovalue(isovalue, levels, isovalues, where: str) -> float:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Edge", "match_levels", "build_paths", "Node"]
+__all__ = ["Edge", "distance_table", "match_levels", "build_paths", "Node"]
 
 #: A component is addressed by ``(level index, component index)``.
 Node = tuple[int, int]
@@ -28,6 +28,18 @@ class Edge:
     source: Node
     target: Node
     distance: float
+
+
+def distance_table(coarse_a: Sequence[np.ndarray], coarse_b: Sequence[np.ndarray], *,
+                   measure: str = "uniform", seed: int = 0) -> np.ndarray:
+    """Coarse MCF distance between every component pair of two levels, (n, m) ("Determine Component Similarity")."""
+    from .transport import mcf_distance
+
+    table = np.empty((len(coarse_a), len(coarse_b)))
+    for s, A in enumerate(coarse_a):
+        for t, B in enumerate(coarse_b):
+            table[s, t] = mcf_distance(A, B, measure=measure, seed=seed)
+    return table
 
 
 def match_levels(level: int, table: np.ndarray) -> list[Edge]:

@@ -27,10 +27,10 @@ import numpy as np
 from .hausdorff import CloudTrees
 from .interpolation import interpolate, interpolation_parameter
 from .transport import TransportPlan, transport_plan
+from .options import REFINEMENTS
 
-__all__ = ["Segment", "refine_path", "REFINEMENTS"]
+__all__ = ["Segment", "refine", "refine_path", "REFINEMENTS"]
 
-REFINEMENTS = ("greedy", "split")
 
 PlanFn = Callable[[int, int], TransportPlan]
 DeviationFn = Callable[[int, np.ndarray], float]
@@ -156,3 +156,54 @@ def _split(f: int, l: int, *args) -> list[Segment]:
         return [Segment(f, l, tuple(devs))]
     k = f + 1 + int(np.argmax(devs))
     return _split(f, k, *args) + _split(k, l, *args)
+
+
+def refine(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: float, *,
+           method: str = "greedy", measure: str = "uniform", seed: int = 0,
+           cache=None, cloud_ids: Sequence[str] | None = None, reuse=None) -> list[Segment]:
+    """Segments of one path (:func:`refine_path`), with its windows' plans and deviations memoized.
+
+    With a ``cache`` (:class:`pcsel.cache.Cache`) and the clouds' fingerprints
+    ``cloud_ids``, the dense transport plan of every window ``(f, l)`` and the
+    deviation of every node from an interpolate are memoized independently of
+    ``epsilon`` (stages ``plan`` and ``deviation``): a re-run with another
+    epsilon solves only the windows it has not seen. ``reuse``
+    (:class:`pcsel.cache.Reuse`) counts what was reused and computed.
+    """
+    from . import cache as _cache
+    from .cache import Reuse, fingerprint_array, stage_key
+    from .stages import STAGES
+
+    reuse = reuse if reuse is not None else Reuse()
+    use_cache = cache is not None and cloud_ids is not None
+    plans: dict = {}
+    trees = CloudTrees(clouds)  # one k-d tree per dense cloud, kept across windows
+
+    def memo(stage: str, key, compute):
+        got = STAGES[stage].decode(cache.load(stage, key)) if key is not None else None
+        if got is not None:
+            reuse.add(stage, reused=1)
+            return got
+        got = compute()
+        _cache.COMPUTED[stage] += 1
+        reuse.add(stage, computed=1)
+        if key is not None:
+            arrays, values = STAGES[stage].encode(got)
+            cache.store(stage, key, arrays=arrays, values=values)
+        return got
+
+    def plan_fn(f: int, l: int) -> TransportPlan:
+        if (f, l) not in plans:
+            key = stage_key("plan", a=cloud_ids[f], b=cloud_ids[l], measure=measure,
+                            seed=seed if measure == "integer" else 0) if use_cache else None
+            plan = memo("plan", key, lambda: transport_plan(clouds[f], clouds[l], measure=measure, seed=seed))
+            if plan.method == "dense-fallback":  # reported in Selection.notes
+                reuse.add("dense-fallback", computed=1)
+            plans[(f, l)] = plan
+        return plans[(f, l)]
+
+    def deviation_fn(o: int, pts: np.ndarray) -> float:
+        key = stage_key("deviation", node=cloud_ids[o], points=fingerprint_array(pts)) if use_cache else None
+        return memo("deviation", key, lambda: float(trees.hausdorff(o, pts)))
+
+    return refine_path(clouds, areas, epsilon, method=method, plan_fn=plan_fn, deviation_fn=deviation_fn)

@@ -10,14 +10,18 @@ parameters give bit-identical clouds in any order or process.
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Sequence
+
 import numpy as np
 import open3d as o3d
 
 from .components import Component
+from .options import SAMPLINGS
 
-__all__ = ["SAMPLINGS", "MIN_POINTS", "points_for_area", "sample_component", "component_seed"]
+__all__ = ["SAMPLINGS", "MIN_POINTS", "points_for_area", "sample_component", "component_seed", "cloud_counts",
+           "level_clouds"]
 
-SAMPLINGS = ("poisson", "vertices")
 
 #: Fewest points a component is sampled with, however small it is.
 MIN_POINTS = 16
@@ -83,3 +87,29 @@ def _buffer(a: np.ndarray, dtype) -> np.ndarray:
     """
     a = np.ascontiguousarray(a, dtype=dtype)
     return a if a.flags.writeable else a.copy()
+
+
+# Open3D's sampling seed is process-global: threads of one process (a Dask worker with
+# several threads) must not interleave seed-and-sample.
+_SAMPLING_LOCK = threading.Lock()
+
+
+def cloud_counts(components: Sequence[Component], n_largest: int, largest: float,
+                 largest_points: int) -> list[int]:
+    """Points per component at the stage's density.
+
+    Meshes get ``n_largest * area / largest`` points; point clouds keep their
+    density relative to the largest cloud (``largest_points``).
+    """
+    return [points_for_area(c.vertices.shape[0], largest_points, n_largest) if c.is_cloud
+            else points_for_area(c.area, largest, n_largest) for c in components]
+
+
+def level_clouds(components: Sequence[Component], counts: Sequence[int], *, seed: int, stage: str,
+                 sampling: str) -> list[np.ndarray]:
+    """One cloud per component of a level, ``counts[k]`` points on component ``k``."""
+    out = []
+    for k, (comp, n) in enumerate(zip(components, counts)):
+        with _SAMPLING_LOCK:
+            out.append(sample_component(comp, int(n), seed=component_seed(seed, stage, k), sampling=sampling))
+    return out

@@ -4,9 +4,10 @@
 components, clouds, matching -- once (or reads them from a results folder:
 ``selection.json`` has the paths and areas, ``clouds.zarr`` the dense clouds)
 and re-runs only the refinement (Sec. 6) per epsilon. Inside one sweep every
-window's transport plan and every node's deviation is computed once and
-shared by all epsilons (and, with a ``cache``, stored with the pipeline's
-plan and deviation entries).
+window's transport plan and every node's deviation is computed once, in
+memory, and shared by all epsilons. The re-refinements themselves are not
+stored in a stage cache; with an input (not a results folder) and a
+``cache``, the one :func:`pcsel.select` run it starts from is.
 
 The count never rises as epsilon grows -- by construction
 ------------------------------------------------------------

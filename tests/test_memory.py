@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import pcsel
-from pcsel import inputs, pipeline
+from pcsel import executor, inputs, isosurface, pipeline, stages
 from pcsel.components import split_components
 from pcsel.isosurface import Volume, extract_isosurface, isosurface_mesh
 from pcsel.level import MeshSpill, SpilledLevel
@@ -84,7 +84,7 @@ def test_streamed_run_matches_the_in_memory_run(monkeypatch, jobs):
     """The mesh file changes nothing: same selection and clouds as with the levels kept in memory."""
     vol = _field()
     streamed = pcsel.select(vol, epsilon=1.0, **{**KW, "jobs": jobs})
-    monkeypatch.setattr(pipeline._Context, "scratch", lambda self: None)
+    monkeypatch.setattr(executor.Executor, "scratch", lambda self: None)
     kept = pcsel.select(vol, epsilon=1.0, **{**KW, "jobs": jobs})
     assert not any(_base_is_mmap(c.vertices) for c in kept.surfaces.values())
     assert json.dumps(streamed.to_dict(), sort_keys=True) == json.dumps(kept.to_dict(), sort_keys=True)
@@ -125,7 +125,7 @@ def test_released_pages_are_read_again_from_the_file(tmp_path):
 def test_workers_share_one_file_backed_volume_and_the_scratch_folder_goes_away(tmp_path, monkeypatch):
     monkeypatch.setattr("tempfile.tempdir", str(tmp_path))
     vol = Volume(sphere_field(16))
-    with pipeline._Context(None, 2) as ctx:
+    with executor.Executor(None, 2) as ctx:
         shared = ctx.share(vol)
         assert ctx.share(vol) is shared
         assert isinstance(shared.data, np.memmap) and not shared.data.flags.writeable
@@ -134,7 +134,7 @@ def test_workers_share_one_file_backed_volume_and_the_scratch_folder_goes_away(t
         assert ctx.remote(2) and not ctx.remote(1)
     assert list(tmp_path.iterdir()) == []
     level = inputs.VolumeLevel(vol, 7.0)
-    comps, dropped = pipeline._run_level(level.on(None), 0.0, [], shared)[:2]
+    comps, dropped = stages._run_level(level.on(None), 0.0, shared)[:2]
     direct = level(0.0)
     assert [c.area for c in comps] == [c.area for c in direct[0]] and dropped == direct[1]
 
@@ -143,15 +143,15 @@ def test_parallel_run_sends_levels_by_reference(tmp_path, monkeypatch):
     """jobs=2: the volume is written once, sampling tasks get the level's place in the mesh file."""
     monkeypatch.setattr("tempfile.tempdir", str(tmp_path))
     written, sent = [], []
-    real_backed, real_map = pipeline.file_backed, pipeline._Context._map
-    monkeypatch.setattr(pipeline, "file_backed", lambda v, p: written.append(p) or real_backed(v, p))
+    real_backed, real_map = isosurface.file_backed, executor.Executor._map
+    monkeypatch.setattr(isosurface, "file_backed", lambda v, p: written.append(p) or real_backed(v, p))
 
     def spy_map(self, calls, ncalls):
         calls = list(calls)
         sent.extend((c[0], type(c[3][0]).__name__, c[3][-1] if c[0] == "levels" else None) for c in calls)
         return real_map(self, calls, ncalls)
 
-    monkeypatch.setattr(pipeline._Context, "_map", spy_map)
+    monkeypatch.setattr(executor.Executor, "_map", spy_map)
     sel = pcsel.select(_field(), epsilon=1.0, **{**KW, "jobs": 2})
     assert len(written) == 1
     levels = [s for s in sent if s[0] == "levels"]
@@ -164,12 +164,12 @@ def test_parallel_run_sends_levels_by_reference(tmp_path, monkeypatch):
 
 def test_scratch_of_a_killed_run_is_removed(tmp_path, monkeypatch):
     monkeypatch.setattr("tempfile.tempdir", str(tmp_path))
-    dead = tmp_path / f"{pipeline._SCRATCH_PREFIX}999999999-abc"
-    live = tmp_path / f"{pipeline._SCRATCH_PREFIX}{os.getppid()}-abc"
+    dead = tmp_path / f"{executor.SCRATCH_PREFIX}999999999-abc"
+    live = tmp_path / f"{executor.SCRATCH_PREFIX}{os.getppid()}-abc"
     for d in (dead, live):
         d.mkdir()
         (d / "meshes.bin").write_bytes(b"x")
-    with pipeline._Context(None, 1) as ctx:
+    with executor.Executor(None, 1) as ctx:
         assert ctx.scratch() is not None
     assert not dead.exists() and live.exists()
 

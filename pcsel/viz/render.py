@@ -352,7 +352,7 @@ def _shape_key(shape: Shape | None, size: int, detail_size: int) -> str:
     return h.hexdigest()
 
 
-#: Stage name of renders in a :mod:`pcsel.cache` stage cache.
+#: Stage name of renders in a :mod:`pcsel.cache` stage cache (registered in :data:`pcsel.stages.STAGES`).
 CACHE_STAGE = "thumbnail"
 
 
@@ -394,7 +394,7 @@ def render_thumbnails(sel, *, cache_dir=None, cache=None, size: int = 96, detail
             folder = None
     stage_cache = None
     if cache is not None:
-        from ..cache import check_cache
+        from ..cache import check_cache, stage_key
 
         stage_cache = check_cache(cache)
     nodes = [c.node for c in sel.components]
@@ -404,6 +404,7 @@ def render_thumbnails(sel, *, cache_dir=None, cache=None, size: int = 96, detail
     for k, node in enumerate(nodes):
         shape = component_shape(sel, node)
         key = _shape_key(shape, size, detail_size)
+        skey = stage_key(CACHE_STAGE, shape=key) if stage_cache is not None else None
         stem = f"L{node[0]:03d}_C{node[1]:03d}"
         paths = None
         if folder is not None:
@@ -411,7 +412,7 @@ def render_thumbnails(sel, *, cache_dir=None, cache=None, size: int = 96, detail
         entry = None
         if paths is not None and paths[0].is_file() and paths[1].is_file():
             out[node] = Thumbnail(node, paths[0].read_bytes(), paths[1].read_bytes(), 0.0, True)
-        elif stage_cache is not None and (entry := stage_cache.load(CACHE_STAGE, key)) is not None:
+        elif stage_cache is not None and (entry := stage_cache.load(CACHE_STAGE, skey)) is not None:
             thumb, detail = entry.arrays["thumb"].tobytes(), entry.arrays["detail"].tobytes()
             out[node] = Thumbnail(node, thumb, detail, 0.0, True)
             if paths is not None:
@@ -425,7 +426,7 @@ def render_thumbnails(sel, *, cache_dir=None, cache=None, size: int = 96, detail
             if paths is not None:
                 _store(folder, stem, paths, thumb, detail)
             if stage_cache is not None:
-                stage_cache.store(CACHE_STAGE, key, arrays=dict(thumb=np.frombuffer(thumb, np.uint8),
+                stage_cache.store(CACHE_STAGE, skey, arrays=dict(thumb=np.frombuffer(thumb, np.uint8),
                                                                 detail=np.frombuffer(detail, np.uint8)),
                                   values=dict(node=list(node), size=size, detail_size=detail_size))
         if progress:

@@ -1,0 +1,240 @@
+"""How a run executes its stage calls: cache, worker processes or a Dask cluster, scratch space.
+
+:class:`Executor` is the one object that knows *where* a stage call runs.
+The driver (:mod:`pcsel.pipeline`) hands it a stage name (an entry of
+:data:`pcsel.stages.STAGES`), the cache key and the arguments of every call;
+:meth:`Executor.memo_map` reads the hits from the cache and computes the
+misses -- in this process, in joblib worker processes, or as tasks on a Dask
+cluster -- publishing each result to the cache from the process that
+computed it. Nothing it decides enters a cache key: ``jobs``, ``scheduler``
+and ``progress`` change where and how visibly a call runs, never its result.
+
+It also owns the run's scratch folder (``pcsel-run-<pid>-*`` under
+``$TMPDIR``): the file-backed copy of a volume shared by all workers and the
+mesh file levels are streamed to (:class:`pcsel.level.MeshSpill`), removed
+when the run ends; a killed run's folder is removed by the next run.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import cache as _cache
+from .cache import Cache, Reuse
+from .errors import ParameterError
+from .stages import STAGES, run
+
+__all__ = ["Executor", "Progress", "SCRATCH_PREFIX"]
+
+#: progress(stage, done, total) -- called as stages advance.
+Progress = Callable[[str, int, int], None]
+
+#: Name prefix of a run's scratch folder under ``$TMPDIR``.
+SCRATCH_PREFIX = "pcsel-run-"
+
+
+def _compute_and_store(stage: str, cache: Cache | None, key: str | None, args: tuple):
+    """Compute one stage call and publish it to the cache (runs in any process)."""
+    result = run(stage, args)
+    _cache.COMPUTED[stage] += 1
+    if cache is not None and key is not None:
+        arrays, values = STAGES[stage].encode(result)
+        cache.store(stage, key, arrays=arrays, values=values)
+    return result
+
+
+def _no_progress(stage: str, done: int, total: int) -> None:
+    return None
+
+
+@dataclass
+class Executor:
+    """How one run executes: cache, parallel backend, progress and reuse accounting.
+
+    Parameters
+    ----------
+    cache : Cache or None
+    jobs : int
+        Local worker processes (1: everything in this process).
+    scheduler : str or distributed.Client, optional
+        A Dask scheduler address or client: calls run as tasks on its cluster.
+    report : callable (stage, done, total)
+    reuse : Reuse
+        Filled with the reused / computed counts per stage.
+    """
+
+    cache: Cache | None
+    jobs: int
+    scheduler: object = None
+    report: Progress = field(default=_no_progress)
+    reuse: Reuse = field(default_factory=Reuse)
+    _client: object = None
+    _scratch: Path | None = None
+    _shared: dict = field(default_factory=dict)
+    _spills: list = field(default_factory=list)
+
+    def __enter__(self):
+        if self.scheduler is not None:
+            try:
+                from distributed import Client
+            except ImportError:
+                raise ParameterError("The 'scheduler' parameter of select needs Dask: "
+                                     "pip install 'pcsel[dask]'.") from None
+            if isinstance(self.scheduler, str):
+                try:
+                    self._client = Client(self.scheduler, timeout=30, set_as_default=False)
+                except (OSError, TimeoutError) as exc:
+                    raise ParameterError(f"The 'scheduler' parameter of select must name a running Dask "
+                                         f"scheduler. Could not reach {self.scheduler!r} ({exc}).") from None
+            else:
+                self._client = self.scheduler
+        return self
+
+    def __exit__(self, *exc):
+        self._shared.clear()
+        for spill in self._spills:  # what the run read of its meshes need not stay resident
+            spill.release()
+        self._spills.clear()
+        if self._client is not None and isinstance(self.scheduler, str):
+            self._client.close()
+        self._client = None
+        if self._scratch is not None:  # open maps of its files stay valid (POSIX)
+            shutil.rmtree(self._scratch, ignore_errors=True)
+            self._scratch = None
+
+    def keep(self, spill) -> None:
+        """Release ``spill`` (a :class:`~pcsel.level.MeshSpill`) when the run ends."""
+        self._spills.append(spill)
+
+    def scratch(self) -> Path | None:
+        """The run's private temporary folder (created on first use, removed on exit), or None.
+
+        Holds the shared copy of the volume and the level meshes between
+        stages; ``$TMPDIR`` chooses where. None where it cannot be created or
+        open files cannot be removed while mapped (not POSIX): the run then
+        keeps those in memory.
+        """
+        if self._scratch is None and os.name == "posix":
+            try:
+                parent = Path(tempfile.gettempdir())
+                _clean_stale_scratch(parent)
+                self._scratch = Path(tempfile.mkdtemp(prefix=f"{SCRATCH_PREFIX}{os.getpid()}-", dir=parent))
+            except OSError:
+                return None
+        return self._scratch
+
+    @property
+    def on_dask(self) -> bool:
+        return self._client is not None
+
+    def remote(self, ncalls: int) -> bool:
+        """True when ``ncalls`` calls run in other processes (see :meth:`_map`)."""
+        return self.on_dask or (self.jobs > 1 and ncalls > 1)
+
+    def share(self, obj, held: dict | None = None):
+        """What to send workers instead of ``obj``: one copy shared by all calls that use it.
+
+        A Dask cluster gets one scattered copy; local workers get a volume
+        as a read-only map of a ``.npy`` in :meth:`scratch` (written once;
+        joblib passes maps by file name) and anything else as it is. The
+        shared copy lives as long as ``held`` (default: the run).
+        """
+        from .isosurface import Volume, file_backed
+
+        held = self._shared if held is None else held
+        got = held.get(id(obj))
+        if got is not None:
+            return got[1]
+        shared = obj
+        if self._client is not None:
+            shared = self._client.scatter([obj], hash=False)[0]
+        elif isinstance(obj, Volume) and self.scratch() is not None:
+            try:
+                shared = file_backed(obj, self._scratch / f"volume-{len(held)}.npy")
+            except OSError:  # disk full: joblib copies it to its own temporary folder instead
+                pass
+        held[id(obj)] = (obj, shared)  # obj is kept so its id is not reused
+        return shared
+
+    def memo_map(self, stage: str, progress_stage: str, keys: list, args: list, done0: int = 0,
+                 total: int | None = None, *, ship: Callable | None = None,
+                 keep: Callable | None = None) -> list:
+        """Results of ``stage`` for every argument tuple: cache hits read here, misses computed in parallel.
+
+        ``keys[i]``: the cache key of call ``i`` (None: not cached);
+        ``ship(i, args)``: the arguments to send when call ``i`` runs in
+        another process (shared data by reference); ``keep(result)``: what to
+        hold of each result, applied as each arrives (hits and computed alike).
+        """
+        total = len(args) if total is None else total
+        decode = STAGES[stage].decode
+        keep = keep or (lambda result: result)
+        results: list = [None] * len(args)
+        if self.cache is not None:
+            for i, key in enumerate(keys):
+                hit = decode(self.cache.load(stage, key)) if key is not None else None
+                results[i] = None if hit is None else keep(hit)
+        miss = [i for i, r in enumerate(results) if r is None]
+        self.reuse.add(stage, reused=len(args) - len(miss), computed=len(miss))
+        done = done0 + len(args) - len(miss)
+        self.report(progress_stage, done, total)
+        send = ship if ship is not None and self.remote(len(miss)) else (lambda i, a: a)
+        calls = ((stage, self.cache, keys[i] if self.cache is not None else None, send(i, args[i])) for i in miss)
+        todo = iter(miss)
+        for res in self._map(calls, len(miss)):  # not zip: its reused tuple would hold the last raw result
+            results[next(todo)] = keep(res)
+            del res  # only what keep() holds outlives the next call
+            done += 1
+            self.report(progress_stage, done, total)
+        return results
+
+    def _map(self, calls, ncalls: int):
+        """Results of ``calls`` (an iterable of ``ncalls`` calls, consumed as they are dispatched), in order."""
+        if not ncalls:
+            return iter(())
+        if not self.remote(ncalls):
+            return (_compute_and_store(*c) for c in calls)
+        if self._client is not None:
+            return _dask_generator(self._client, list(calls))
+        from joblib import Parallel, delayed
+
+        return Parallel(n_jobs=min(self.jobs, ncalls), return_as="generator")(
+            delayed(_compute_and_store)(*c) for c in calls)
+
+
+def _clean_stale_scratch(parent: Path) -> None:
+    """Remove scratch folders of runs that were killed (their process is gone)."""
+    from .selection import _pid_alive
+
+    try:
+        entries = list(parent.glob(SCRATCH_PREFIX + "*"))
+    except OSError:
+        return
+    for p in entries:
+        pid = p.name[len(SCRATCH_PREFIX):].split("-", 1)[0]
+        try:
+            mine = p.is_dir() and p.stat().st_uid == os.getuid()
+        except OSError:
+            continue
+        if mine and pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+            shutil.rmtree(p, ignore_errors=True)
+
+
+def _dask_generator(client, calls: list):
+    """Run the calls as tasks on ``client``'s cluster; yield their results in order.
+
+    The tasks are submitted through the distributed client directly: joblib's
+    dask backend runs everything in this process when the cluster has a
+    single worker thread (its effective ``n_jobs`` is then 1).
+    """
+    futures = [client.submit(_compute_and_store, *c, pure=False) for c in calls]
+    try:
+        for fut in futures:
+            yield fut.result()
+    finally:
+        client.cancel([f for f in futures if not f.done()])

@@ -29,13 +29,7 @@ equals the dual objective). One iteration:
 Why, next to POT's network simplex: that one starts from an artificial basis
 whatever it is given, while this method starts from any feasible potentials
 -- here the c-transform of the coarse plan's potentials on the first graph.
-Measured (2 shared cores, sphere vs ellipsoid, first graph of the multiscale
-solve): 10k x 10k points, 148k edges: POT ``emd_c_sparse`` 1.3 s, this 0.6 s
-(about 70 iterations of 4 ms Dijkstra plus 4 ms NumPy); 20k x 20k: 7.8 s
-against 1.7 s. The same optimum. It does not pay for unequal sizes (integer
-masses): the general transport version of the same method took 10.6 s on
-4096 x 3000 points where the network simplex takes 0.46 s (small path
-capacities: 2700 iterations), so it is not kept.
+Measured against the network simplex: ``benchmarks/README.md`` (solver history).
 
 Floating point: lengths are clamped to the smallest positive double (scipy
 drops explicit zeros from graphs). Each update keeps a reduced cost within

@@ -38,23 +38,7 @@ bound on the plan's distance to the optimum (weak duality,
 :func:`duality_gap_bound`): ``eps * total mass`` plus the primal-dual
 residual, ``eps`` the largest violation over all pairs.
 
-Measured (2 shared cores, 10k x 10k points; a whole certified solve 2.0 s
-for sphere vs ellipsoid, 2.9-3.2 s for gaussians): setup 0.5 / 0.6 s (of it
-the 2500-point coarse level 0.4-0.5 s); the first solve 0.3 / 0.43 s (primal-
-dual, stopped with 1 % of the rows free; the network simplex took 1.3-1.7 s on
-the same graph) and the second 0.43 / 0.65 s (primal-dual, completing it);
-the later solves 0.35 / 0.6 s; the scans 0.35 / 0.45 s.
-Euclidean (W1) plans are degenerate, so the coarse plan predicts only about
-60 % of the fine support (the first graph's optimum is 0.15 % above the true
-one) and the certificate takes 6-7 rounds (scans: 0.12 / 0.2 s for the first,
-0.04-0.08 s for the later ones with the kept bounds).
-Tried and not faster: a denser first graph (fewer rounds, slower first
-solve), graphs of whole coarse-cell blocks, a strictly convex perturbation
-of the coarse cost, local pricing around the plan instead of the first scan,
-the primal-dual method in every round (the network simplex's basic duals
-leave fewer violations once few edges are added: 9 rounds instead of 6), a
-partial first solve, the linear bound in every scan (it costs more than the
-kept bounds leave to prune).
+Measurements and what was tried: ``benchmarks/README.md`` (solver history).
 """
 
 from __future__ import annotations
@@ -330,30 +314,6 @@ def candidate_edges(A: np.ndarray, B: np.ndarray, a_units: np.ndarray, b_units: 
     return key // m, key % m
 
 
-def _scan_block(A: np.ndarray, B: np.ndarray, u: np.ndarray, v: np.ndarray,
-                start: int, stop: int, tol: float, per_line: int):
-    """Reduced costs of rows ``start:stop``: violators, worst value, column minima."""
-    R = cdist(A[start:stop], B)
-    R -= v[None, :]
-    R -= u[start:stop, None]
-    h = R.shape[0]
-    row_arg = R.argmin(axis=1)
-    row_min = R[np.arange(h), row_arg]
-    col_arg = R.argmin(axis=0)
-    col_min = R[col_arg, np.arange(R.shape[1])]
-    bad = row_min < -tol
-    vr, vc = [], []
-    if bad.any():
-        flat = np.flatnonzero(R < -tol)
-        if flat.size <= per_line * h:  # few violators: take them all
-            vr.append(flat // R.shape[1] + start)
-            vc.append(flat % R.shape[1])
-        else:  # many: the worst pair of each violating row (columns are added by certify)
-            vr.append(np.flatnonzero(bad) + start)
-            vc.append(row_arg[bad])
-    return vr, vc, float(row_min.min()), col_min, col_arg + start
-
-
 def _scan_parallel(work, items, threads: int):
     """Run ``work`` over ``items`` (on ``threads`` threads when there are several).
 
@@ -370,41 +330,6 @@ def _scan_parallel(work, items, threads: int):
     rows = [x for r in results for x in r[0]]
     cols = [x for r in results for x in r[1]]
     return results, worst, rows, cols
-
-
-def certify(A: np.ndarray, B: np.ndarray, u: np.ndarray, v: np.ndarray, tol: float,
-            per_line: int = ADD_PER_LINE, block_rows: int = BLOCK_ROWS,
-            threads: int | None = None) -> tuple[float, np.ndarray, np.ndarray]:
-    """Scan all pairs for reduced costs below ``-tol``.
-
-    Returns
-    -------
-    worst : float
-        The smallest reduced cost over all ``n * m`` pairs.
-    rows, cols : (V,) int64 ndarray
-        Violating pairs to add: the ``per_line`` most negative of every
-        violating row, and the most negative of every violating column.
-    """
-    n, m = A.shape[0], B.shape[0]
-    starts = range(0, n, block_rows)
-    threads = threads or min(2, os.cpu_count() or 1)
-
-    def work(s):
-        return _scan_block(A, B, u, v, s, min(s + block_rows, n), tol, per_line)
-
-    results, worst, rows, cols = _scan_parallel(work, starts, threads)
-    col_min = np.stack([r[3] for r in results])
-    col_arg = np.stack([r[4] for r in results])
-    best = col_min.argmin(axis=0)
-    cmin = col_min[best, np.arange(m)]
-    bad_c = np.flatnonzero(cmin < -tol)
-    if bad_c.size:
-        rows.append(col_arg[best[bad_c], bad_c])
-        cols.append(bad_c)
-    if rows:
-        return worst, np.concatenate(rows).astype(np.int64), np.concatenate(cols).astype(np.int64)
-    empty = np.empty(0, dtype=np.int64)
-    return worst, empty, empty
 
 
 @dataclass(frozen=True)
@@ -724,18 +649,6 @@ class Certificate:
         m = v.size
         key = _unique(r * m + c)
         return worst, key // m, key % m
-
-
-def certify_pruned(A: np.ndarray, B: np.ndarray, u: np.ndarray, v: np.ndarray, tol: float,
-                   cells_a: Cells, cells_b: Cells, per_line: int = ADD_PER_LINE,
-                   threads: int | None = None) -> tuple[float, np.ndarray, np.ndarray]:
-    """:func:`certify` that skips cell pairs proven fine by the triangle inequality.
-
-    One :meth:`Certificate.scan` without kept bounds: the same proof as the
-    full scan (the same violating rows); ``worst`` is the smallest reduced
-    cost among the pairs evaluated (all others are ``>= -tol``).
-    """
-    return Certificate(A, B, cells_a, cells_b, per_line, threads).scan(u, v, tol)
 
 
 def _network_simplex(a, b, rows, cols, cost, u0, v0):

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 from collections.abc import Callable
 from pathlib import Path
 
@@ -27,8 +28,11 @@ from .isosurface import Volume
 __all__ = ["distorted_sphere", "gauss_blob", "bucky_ball", "rayleigh_taylor", "five_jets", "skull",
            "c60_vertices", "load", "names", "defaults", "DATASETS", "DEFAULTS", "SKULL_PATH"]
 
-#: Where the real 64^3 CT skull lives (tests and benchmarks only; skipped when absent).
-SKULL_PATH = Path("/work/shared/data/skull_64x64x64_float32.raw")
+#: The founders' real inputs: ``$PCSEL_SHARED_DATA``, else ``../shared/data`` beside the checkout
+#: (tests and benchmarks only; they skip what is absent).
+SHARED_DATA = Path(os.environ.get("PCSEL_SHARED_DATA") or Path(__file__).resolve().parents[2] / "shared" / "data")
+#: Where the real 64^3 CT skull lives.
+SKULL_PATH = SHARED_DATA / "skull_64x64x64_float32.raw"
 SKULL_SPACING = (3.94305, 3.94305, 3.65079)
 
 
@@ -284,7 +288,7 @@ def five_jets(n: int = 64, steps: int = 21) -> list[Volume]:
 # ----------------------------------------------------------------------------- skull
 
 def skull(path=None) -> Volume:
-    """The real 64^3 float32 CT skull (``/work/shared/data``), spacing 3.94305 x 3.94305 x 3.65079.
+    """The real 64^3 float32 CT skull (:data:`SKULL_PATH`), spacing 3.94305 x 3.94305 x 3.65079.
 
     Raises
     ------

@@ -17,6 +17,7 @@ when the run ends; a killed run's folder is removed by the next run.
 
 from __future__ import annotations
 
+import glob
 import os
 import shutil
 import tempfile
@@ -207,21 +208,39 @@ class Executor:
             delayed(_compute_and_store)(*c) for c in calls)
 
 
+def pid_alive(pid: int) -> bool:
+    """True while process ``pid`` exists (also when it is another user's)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def dead_leftovers(parent: Path, prefix: str) -> list[Path]:
+    """Entries ``<prefix><pid>-...`` of ``parent`` whose process ``pid`` is gone (a killed run's)."""
+    try:
+        entries = list(parent.glob(glob.escape(prefix) + "*"))
+    except OSError:
+        return []
+    out = []
+    for p in entries:
+        pid = p.name[len(prefix):].split("-", 1)[0]
+        if pid.isdigit() and int(pid) != os.getpid() and not pid_alive(int(pid)):
+            out.append(p)
+    return out
+
+
 def _clean_stale_scratch(parent: Path) -> None:
     """Remove scratch folders of runs that were killed (their process is gone)."""
-    from .selection import _pid_alive
-
-    try:
-        entries = list(parent.glob(SCRATCH_PREFIX + "*"))
-    except OSError:
-        return
-    for p in entries:
-        pid = p.name[len(SCRATCH_PREFIX):].split("-", 1)[0]
+    for p in dead_leftovers(parent, SCRATCH_PREFIX):
         try:
             mine = p.is_dir() and p.stat().st_uid == os.getuid()
         except OSError:
             continue
-        if mine and pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+        if mine:
             shutil.rmtree(p, ignore_errors=True)
 
 

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import ParameterError
+
 __all__ = ["Edge", "distance_table", "match_levels", "build_paths", "Node"]
 
 #: A component is addressed by ``(level index, component index)``.
@@ -60,7 +62,7 @@ def match_levels(level: int, table: np.ndarray) -> list[Edge]:
     """
     table = np.asarray(table, dtype=np.float64)
     if table.ndim != 2:
-        raise ValueError(f"distance table must be 2-D, got shape {table.shape}")
+        raise ParameterError(f"The 'table' parameter of match_levels must be 2-D. Got shape {table.shape} instead.")
     n, m = table.shape
     if n == 0 or m == 0:
         return []

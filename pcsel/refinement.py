@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import ParameterError
 from .hausdorff import CloudTrees
 from .interpolation import interpolate, interpolation_parameter
 from .transport import TransportPlan, transport_plan
@@ -111,7 +112,8 @@ def refine_path(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: f
     """
     n = len(clouds)
     if len(areas) != n:
-        raise ValueError("clouds and areas must have the same length")
+        raise ParameterError(f"The 'areas' parameter of refine_path must have one area per cloud ({n}). "
+                             f"Got {len(areas)} instead.")
     if n == 0:
         return []
     if n == 1:
@@ -129,7 +131,8 @@ def refine_path(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: f
         return _greedy(n, *args)
     if method == "split":
         return _split(0, n - 1, *args)
-    raise ValueError(f"unknown refinement method {method!r}; use one of {REFINEMENTS}")
+    raise ParameterError(f"The 'method' parameter of refine_path must be one of "
+                         f"{', '.join(repr(m) for m in REFINEMENTS)}. Got {method!r} instead.")
 
 
 def _greedy(n: int, *args) -> list[Segment]:

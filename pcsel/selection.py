@@ -282,13 +282,14 @@ def _write_ragged(path: Path, nodes, arrays: dict) -> None:
     """
     import zarr
 
+    from .stages import offsets_of
+
     g = zarr.open_group(str(path), mode="w")
     g.create_array("nodes", data=np.asarray(nodes, dtype=np.int64).reshape(-1, 2))
     for name, items in arrays.items():
         if len(items) != len(nodes):
             continue
-        counts = np.array([a.shape[0] for a in items], dtype=np.int64)
-        offsets = np.concatenate([[0], np.cumsum(counts)])
+        offsets = offsets_of(items)
         dtype = np.result_type(*items) if items else np.float64
         width = items[0].shape[1] if items else 3
         sub = g.create_group(name)
@@ -312,6 +313,8 @@ def _write_ragged(path: Path, nodes, arrays: dict) -> None:
 def _read_ragged(path: Path, nodes) -> dict:
     import zarr
 
+    from .stages import unragged
+
     if not path.exists():
         return {}
     try:
@@ -321,7 +324,7 @@ def _read_ragged(path: Path, nodes) -> dict:
         for name in g.group_keys():
             data = g[name]["data"][...]
             off = g[name]["offsets"][...]
-            out[name] = {n: data[off[k]:off[k + 1]] for k, n in enumerate(stored)}
+            out[name] = dict(zip(stored, unragged(data, off)))
     except (KeyError, ValueError, OSError) as exc:
         raise InputError(f"{path}: unreadable ({type(exc).__name__}: {exc}).") from None
     if set(stored) != set(nodes):
@@ -401,31 +404,13 @@ def _replace_folder(new: Path, out: Path) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def _clean_stale(parent: Path, name: str) -> None:
     """Remove hidden folders of saves killed mid-way (their process is gone)."""
-    try:
-        entries = list(parent.iterdir())
-    except OSError:
-        return
+    from .executor import dead_leftovers
+
     out = parent / name
-    for p in entries:
-        for kind in ("tmp", "old"):
-            prefix = f".{name}.{kind}-"
-            if not p.name.startswith(prefix):
-                continue
-            pid = p.name[len(prefix):].split("-", 1)[0]
-            if not pid.isdigit() or _pid_alive(int(pid)):
-                continue
+    for kind in ("tmp", "old"):
+        for p in dead_leftovers(parent, f".{name}.{kind}-"):
             if kind == "old" and not out.exists():
                 try:
                     os.rename(p, out)  # killed between the fallback's two renames

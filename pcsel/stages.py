@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Stage", "STAGES", "ragged", "unragged"]
+__all__ = ["Stage", "STAGES", "offsets_of", "ragged", "unragged"]
 
 
 @dataclass(frozen=True)
@@ -63,10 +63,16 @@ class Stage:
 
 # ----------------------------------------------------------------------------- ragged layout
 
-def ragged(items: Sequence[np.ndarray], width: int, dtype) -> tuple[np.ndarray, np.ndarray]:
-    """CSR layout of a list of (N_k, width) arrays: ``(data, offsets)`` with ``offsets`` (K + 1,)."""
+def offsets_of(items: Sequence[np.ndarray]) -> np.ndarray:
+    """(K + 1,) int64 CSR offsets of a list of arrays: item ``k`` is rows ``offsets[k]:offsets[k + 1]``."""
     offsets = np.zeros(len(items) + 1, dtype=np.int64)
     offsets[1:] = np.cumsum([a.shape[0] for a in items])
+    return offsets
+
+
+def ragged(items: Sequence[np.ndarray], width: int, dtype) -> tuple[np.ndarray, np.ndarray]:
+    """CSR layout of a list of (N_k, width) arrays: ``(data, offsets)`` with ``offsets`` (K + 1,)."""
+    offsets = offsets_of(items)
     data = np.concatenate(items) if items else np.zeros((0, width), dtype)
     return np.ascontiguousarray(data), offsets
 

@@ -11,6 +11,8 @@ import pytest
 from scipy.spatial.distance import cdist
 
 from pcsel import _primal_dual, _sparse_mcf, transport
+
+from . import mcf_oracles
 from pcsel.errors import ParameterError, SolverError
 from pcsel.transport import TransportPlan, TransportWarning, mcf_distance, transport_plan
 
@@ -341,9 +343,9 @@ def test_certificate_detects_wrong_potentials():
     rng = np.random.default_rng(11)
     A, B = sphere(300, rng), ellipsoid(300, rng)
     plan = transport_plan(A, B, method="dense")
-    worst, rows, cols = _sparse_mcf.certify(A, B, plan.u, plan.v, 1e-9)
+    worst, rows, cols = mcf_oracles.certify(A, B, plan.u, plan.v, 1e-9)
     assert worst > -1e-9 and rows.size == 0
-    worst, rows, cols = _sparse_mcf.certify(A, B, plan.u + 0.5, plan.v, 1e-9)
+    worst, rows, cols = mcf_oracles.certify(A, B, plan.u + 0.5, plan.v, 1e-9)
     assert worst < -0.4 and rows.size > 0
     R = cdist(A, B) - plan.u[:, None] - 0.5 - plan.v[None, :]
     assert np.all(R[rows, cols] < -1e-9)
@@ -360,7 +362,7 @@ def test_pruned_certificate_finds_the_same_violations(monkeypatch, shift, source
     plan = transport_plan(A, B, method="dense")
     u = plan.u + shift * rng.normal(size=700)
     R = cdist(A, B) - u[:, None] - plan.v[None, :]
-    worst, rows, cols = _sparse_mcf.certify_pruned(
+    worst, rows, cols = mcf_oracles.certify_pruned(
         A, B, u, plan.v, 1e-9, _sparse_mcf.make_cells(A, source_cells), _sparse_mcf.make_cells(B))
     assert set(rows.tolist()) == set(np.flatnonzero(R.min(axis=1) < -1e-9).tolist())
     assert set(cols.tolist()) >= set(np.flatnonzero(R.min(axis=0) < -1e-9).tolist())

@@ -16,9 +16,11 @@ Every failure is an :class:`~pcsel.errors.InputError` naming the file.
 
 from __future__ import annotations
 
+import io
 import math
 import os
 import re
+import struct
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -405,11 +407,15 @@ def read_surface_file(path: Path, min_area: float = 0.0,
     Meshes (``.ply .obj .stl .off``) are split into connected components;
     point clouds (``.ply`` without faces, ``.pcd .xyz .npy``) are one component.
 
-    Headers that state element counts (PLY, PCD, OFF, binary STL) are checked
-    against the file size before Open3D reads the file, so a header claiming
-    10^12 vertices is refused instead of allocated. Points (vertices) with NaN
-    or infinite coordinates are dropped, with the triangles using them, and a
-    line saying so is appended to ``notes``.
+    Meshes are read with trimesh (imported on first use) and point clouds with
+    pcsel's PCD reader or Open3D (``.xyz``, compressed PCD); see
+    :func:`_read_mesh` for what is kept from the file. Headers that state
+    element counts (PLY, PCD, OFF, binary STL) are checked against the file
+    size before anything is read, so a header claiming 10^12 vertices is
+    refused instead of allocated. Points (vertices) with NaN or infinite
+    coordinates are dropped, with the triangles using them, and a line saying
+    so is appended to ``notes``. Every failure is one :class:`InputError` line
+    naming the file.
     """
     path = Path(path)
     suffix = path.suffix.lower()
@@ -439,18 +445,18 @@ def read_surface_file(path: Path, min_area: float = 0.0,
         return [_cloud(path, pts, notes)], []
     check_surface_header(path)
     try:
-        if suffix == ".ply":
-            verts, tris = _read_ply(path)
+        if suffix in MESH_SUFFIXES:
+            verts, tris = _read_mesh(path, suffix)
             if tris.shape[0]:
                 return _mesh_components(path, verts, tris, min_area, notes)
+            if suffix == ".off":
+                raise InputError(f"{path}: the OFF file has no faces with 3 or more vertices.")
+            if suffix != ".ply":
+                raise InputError(f"{path}: no triangles could be read from this {suffix} file "
+                                 f"(empty, truncated or not a {suffix} file).")
             if verts.shape[0] == 0:
                 raise InputError(f"{path}: the PLY file has no vertices.")
             return [_cloud(path, verts, notes)], []
-        if suffix == ".off":
-            verts, tris = _read_off(path)
-            if not tris.shape[0]:
-                raise InputError(f"{path}: the OFF file has no faces with 3 or more vertices.")
-            return _mesh_components(path, verts, tris, min_area, notes)
         if suffix == ".pcd":
             pts = _read_pcd(path)
             if pts is not None:
@@ -463,15 +469,6 @@ def read_surface_file(path: Path, min_area: float = 0.0,
 
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
         try:
-            if suffix in MESH_SUFFIXES:
-                mesh = o3d.io.read_triangle_mesh(str(path))
-                tris = np.asarray(mesh.triangles)
-                if tris.shape[0] > 0:
-                    verts = np.asarray(mesh.vertices, dtype=np.float64)
-                    return _mesh_components(path, verts, tris.astype(np.int64), min_area, notes)
-                if suffix != ".ply":
-                    raise InputError(f"{path}: no triangles could be read from this {suffix} file "
-                                     f"(empty, truncated or not a {suffix} file).")
             pcd = o3d.io.read_point_cloud(str(path))
         except MemoryError:
             raise InputError(f"{path}: out of memory reading this {suffix} file.") from None
@@ -533,7 +530,7 @@ _PLY_NUMPY = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short":
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_\-]*")
 #: Longest header pcsel reads looking for its end.
 _MAX_HEADER = 1 << 16
-#: Largest element count Open3D's readers index (int32).
+#: Largest element count pcsel reads (int32 indices, as Open3D's readers).
 _MAX_COUNT = 2**31 - 1
 
 
@@ -541,7 +538,7 @@ def check_surface_header(path: Path) -> None:
     """Refuse a mesh/cloud file whose header counts cannot fit in the file.
 
     PLY, PCD and OFF headers state how many vertices (points, faces) follow
-    and Open3D allocates that many before reading; a binary STL states its
+    and a reader allocates that many before reading; a binary STL states its
     triangle count. Each count is checked against the bytes that follow
     (at least 2 bytes per ASCII value), so a truncated file or a header
     claiming 10^12 vertices is one :class:`InputError`, never an allocation.
@@ -569,7 +566,7 @@ def _check_counts(path: Path, kind: str, counts: dict, need: int, have: int) -> 
     for name, n in counts.items():
         if n > _MAX_COUNT:
             raise _header_fail(path, f"{kind} header claims {n} {name!r} elements, more than "
-                                     f"{_MAX_COUNT} (Open3D's limit): corrupt or hostile file.")
+                                     f"{_MAX_COUNT} (pcsel's limit): corrupt or hostile file.")
     if need > have:
         claim = ", ".join(f"{n} {k!r} elements" for k, n in counts.items())
         raise _header_fail(path, f"{kind} header claims {claim}, which needs at least {need} bytes, "
@@ -632,97 +629,263 @@ def _check_ply(path: Path, head: bytes, size: int):
     return fmt, elements, body
 
 
-# ----------------------------------------------------------------------------- own readers
-# Open3D's PLY, OFF and PCD readers crash (SIGSEGV) on malformed bodies found by
-# tests/test_fuzz.py (truncated binary faces, out-of-range OFF indices, bad PCD
-# fields); pcsel parses these formats itself, with every count and index checked.
+# ----------------------------------------------------------------------------- mesh readers
+# PLY, OFF, OBJ and STL are parsed by trimesh (imported on first use): pure numpy, so a
+# malformed file is an exception -- never the segfaults Open3D's readers had on the files in
+# tests/fuzz/crashers -- and a binary PLY is read in one pass (137k faces: 3 ms, where the
+# per-face loop it replaces took 2.0 s on the same machine; importing trimesh takes ~0.5 s once).
+# pcsel keeps what the file says: vertices in file order as float64 (duplicates kept; STL,
+# which has no shared vertices, is joined on equal positions), polygons fan-triangulated in
+# file order -- (p0 p1 p2), (p0 p2 p3), ... -- and every face index checked in _mesh_components.
+# trimesh is given a canonical PLY header (so none of its texture, colour or edge handling
+# applies), an OFF file's body as an ASCII PLY body (its OFF reader mis-reads files with
+# comments) and an OBJ file's v and f lines only.
+
+def _read_mesh(path: Path, suffix: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(vertices (N, 3) float64, triangles (M, 3) int64)`` of a mesh file, or one InputError."""
+    reader = {".ply": _read_ply, ".off": _read_off, ".obj": _read_obj, ".stl": _read_stl}[suffix]
+    _quiet_trimesh()
+    try:
+        with np.errstate(all="ignore"):  # casts of a malformed file's values: errors below, not warnings
+            verts, tris = reader(path, path.read_bytes())
+    except (InputError, OSError):
+        raise
+    except MemoryError:
+        raise InputError(f"{path}: out of memory reading this {suffix} file.") from None
+    except Exception as exc:  # trimesh's (and numpy's) errors on a malformed file
+        raise InputError(f"{path}: cannot read this {suffix} file ({_one_line(exc)}).") from None
+    verts = np.asarray(verts, dtype=np.float64)
+    if verts.ndim != 2 or verts.shape[1] != 3:
+        raise InputError(f"{path}: {suffix} vertices are not x, y, z triples (shape {verts.shape}).")
+    tris = np.asarray(tris).reshape(-1, 3)
+    if tris.dtype.kind not in "iu":
+        raise InputError(f"{path}: {suffix} face indices are not integers.")
+    return verts, tris.astype(np.int64)
+
+
+def _quiet_trimesh() -> None:
+    """trimesh logs what it skips in a malformed file (with a traceback) and has no handler, so
+    Python would print that on stderr: give its logger a NullHandler, as libraries do."""
+    import logging
+
+    log = logging.getLogger("trimesh")
+    if not any(isinstance(h, logging.NullHandler) for h in log.handlers):
+        log.addHandler(logging.NullHandler())
+
 
 def _truncated(path: Path, what: str) -> InputError:
     return InputError(f"{path}: {what}: truncated or corrupt file.")
 
 
-def _polygons_to_triangles(path: Path, polys: list) -> np.ndarray:
-    """Fan-triangulate polygons (lists of vertex indices); fewer than 3 vertices are skipped."""
-    tris = [np.stack([np.full(len(p) - 2, p[0]), p[1:-1], p[2:]], axis=1) for p in polys if len(p) >= 3]
-    return np.concatenate(tris).astype(np.int64) if tris else np.zeros((0, 3), np.int64)
+def _fan(flat: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Fan-triangulate polygons given as their concatenated vertex indices and sizes.
+
+    Polygon ``p`` gives ``(p0, p1, p2), (p0, p2, p3), ...`` in file order; polygons with
+    fewer than 3 vertices are skipped.
+    """
+    counts = np.asarray(counts, dtype=np.int64)
+    starts = np.cumsum(counts) - counts
+    keep = counts >= 3
+    starts, ntri = starts[keep], counts[keep] - 2
+    total = int(ntri.sum())
+    if total == 0:
+        return np.zeros((0, 3), np.int64)
+    first = np.repeat(starts, ntri)
+    j = np.arange(total) - np.repeat(np.cumsum(ntri) - ntri, ntri)
+    return np.stack([flat[first], flat[first + j + 1], flat[first + j + 2]], axis=1).astype(np.int64)
 
 
-def _read_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    data = path.read_bytes()
-    fmt, elements, pos = _check_ply(path, data[:_MAX_HEADER], len(data))
+def _polygons(path: Path, lists, count: int) -> np.ndarray:
+    """Triangles of ``count`` polygons as trimesh's PLY reader gives them: a ``(count, k)``
+    array (every list of one length) or an object array of index arrays (ragged)."""
+    arr = np.asarray(lists)
+    if arr.dtype != object:
+        if arr.ndim == 2 and arr.shape[0] != count:
+            raise _truncated(path, f"{count} faces declared, {arr.shape[0]} read")
+        if arr.size == 0:
+            return np.zeros((0, 3), np.int64)
+        arr = arr.reshape(count, -1)  # one face, or lists of one index, come squeezed
+        if arr.shape[1] == 3:
+            return arr.astype(np.int64)
+        return _fan(arr.reshape(-1), np.full(count, arr.shape[1]))
+    arr = arr.reshape(-1)
+    if arr.shape[0] != count:
+        raise _truncated(path, f"{count} faces declared, {arr.shape[0]} read")
+    items = [np.asarray(p).reshape(-1) for p in arr]
+    counts = np.fromiter(map(len, items), np.int64, count)
+    flat = np.concatenate(items) if count else np.zeros(0, np.int64)
+    if flat.dtype.kind not in "iu":
+        raise InputError(f"{path}: face indices are not integers.")
+    return _fan(flat, counts)
+
+
+def _column(path: Path, values, count: int, what: str) -> np.ndarray:
+    arr = np.asarray(values)
+    if arr.dtype == object or arr.size != count:
+        raise _truncated(path, f"{count} {what} values declared, {arr.size} read")
+    return arr.reshape(count).astype(np.float64)
+
+
+# ----------------------------------------------------------------------------- PLY
+
+def _read_ply(path: Path, data: bytes) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (first ``vertex`` element) and fan-triangulated faces (first list of the last
+    ``face`` element); no faces (or none with 3+ vertices) makes a point cloud. ASCII bodies
+    have one element per line (as every writer makes them)."""
+    from trimesh.exchange.ply import load_ply
+
+    fmt, elements, body = _check_ply(path, data[:_MAX_HEADER], len(data))
+    vi = next(i for i, e in enumerate(elements) if e[0] == "vertex")
+    fi = max((i for i, (name, _, props) in enumerate(elements)
+              if name == "face" and any(isinstance(t, tuple) for _, t in props)), default=None)
+    # Canonical header: the vertex x, y, z and the face list keep trimesh's names, every other
+    # element and property is renamed (trimesh reads them but makes no colours, normals,
+    # textures or edges of them); ASCII values are read as float64 / int64 (as written).
+    lines = ["ply", f"format {fmt} 1.0"]
+    lists = []  # canonical names of list properties, to check trimesh's equal-length reading
+    for i, (name, count, props) in enumerate(elements):
+        lines.append(f"element {'vertex' if i == vi else 'face' if i == fi else f'e{i}'} {count}")
+        named: set = set()
+        for j, (pn, t) in enumerate(props):
+            if isinstance(t, tuple):
+                keep = i == fi and "vertex_indices" not in named
+                pn = "vertex_indices" if keep else f"p{j}"
+                item = ("double" if t[2] in _PLY_FLOATS else "int64") if fmt == "ascii" else t[2]
+                lines.append(f"property list {t[1]} {item} {pn}")
+                lists.append(("vertex" if i == vi else "face" if i == fi else f"e{i}", pn))
+            else:
+                pn = pn if i == vi and pn in ("x", "y", "z") and pn not in named else f"p{j}"
+                lines.append(f"property {'double' if fmt == 'ascii' else t} {pn}")
+            named.add(pn)
+    lines.append("end_header")
+    head = ("\n".join(lines) + "\n").encode("ascii")
+    try:
+        kwargs = load_ply(io.BytesIO(head + memoryview(data)[body:]), fix_texture=False, skip_materials=True)
+        raw = kwargs["metadata"]["_ply_raw"]
+        if fmt != "ascii" and not all(_equal_lists(raw, e, pn) for e, pn in lists):
+            raise ValueError("lists of different lengths")
+    except Exception:
+        if fmt == "ascii":
+            raise
+        # trimesh reads binary lists as if all had the length of the first one, and wants
+        # the file to end where the data does
+        return _read_ply_binary(path, data, fmt, elements, body, vi, fi)
+    vcount = elements[vi][1]
+    verts = np.zeros((0, 3))
+    if vcount:
+        vdata = raw.get("vertex", {}).get("data")
+        if vdata is None:
+            raise _truncated(path, "PLY vertex data could not be read")
+        verts = np.stack([_column(path, vdata[c], vcount, f"vertex {c}") for c in "xyz"], axis=1)
+    if fi is None or not elements[fi][1]:
+        return verts, np.zeros((0, 3), np.int64)
+    face = raw["face"]["data"]["vertex_indices"]
+    if fmt != "ascii":
+        face = face["f1"]
+    return verts, _polygons(path, face, elements[fi][1])
+
+
+def _equal_lists(raw: dict, element: str, prop: str) -> bool:
+    """Every list of a binary element has the length trimesh assumed (the first row's)."""
+    data = raw.get(element, {}).get("data")
+    if data is None or not len(data):
+        return True
+    lst = data[prop]
+    return bool((lst["f0"] == lst["f1"].shape[1]).all())
+
+
+#: struct codes of the integer types a PLY list length may have
+_STRUCT = {"i1": "b", "u1": "B", "i2": "h", "u2": "H", "i4": "i", "u4": "I"}
+
+
+def _read_ply_binary(path: Path, data: bytes, fmt: str, elements: list, pos: int,
+                     vi: int, fi: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """Binary PLY that trimesh cannot read: lists of different lengths (mixed triangles and
+    quads) or bytes after the data. One pass over the rows of each element with lists finds
+    where every value is (each length bounds-checked), then numpy gathers the values."""
     endian = "<" if fmt == "binary_little_endian" else ">"
-    tokens, ti = (data[pos:].split(), 0) if fmt == "ascii" else (None, 0)
-    verts, faces = None, np.zeros((0, 3), np.int64)
-    for name, count, props in elements:
-        scalar = [t for _, t in props if not isinstance(t, tuple)]
-        if fmt != "ascii" and len(scalar) == len(props):
-            dt = np.dtype([(f"p{i}", endian + _PLY_NUMPY[t]) for i, t in enumerate(scalar)])
-            if pos + count * dt.itemsize > len(data):
+    size = len(data)
+    buf = np.frombuffer(data, np.uint8)
+    verts, tris = np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+    for i, (name, count, props) in enumerate(elements):
+        if not any(isinstance(t, tuple) for _, t in props):
+            dt = np.dtype([(f"p{j}", endian + _PLY_NUMPY[t]) for j, (_, t) in enumerate(props)])
+            if pos + count * dt.itemsize > size:
                 raise _truncated(path, f"PLY {name} data ends early")
-            rec = np.frombuffer(data, dt, count, pos)
+            if i == vi:
+                rec = np.frombuffer(data, dt, count, pos)
+                cols = {pn: rec[f"p{j}"] for j, (pn, _) in enumerate(props)}
+                verts = np.stack([cols[c].astype(np.float64) for c in "xyz"], axis=1)
             pos += count * dt.itemsize
-            cols = {pn: rec[f"p{i}"] for i, (pn, _) in enumerate(props)}
-        elif fmt == "ascii" and len(scalar) == len(props):
-            k = count * len(props)
-            if ti + k > len(tokens):
-                raise _truncated(path, f"PLY {name} data ends early")
-            try:
-                arr = np.array(tokens[ti:ti + k], dtype=np.float64).reshape(count, len(props))
-            except ValueError:
-                raise InputError(f"{path}: PLY {name} data holds a value that is not a number.") from None
-            ti += k
-            cols = {pn: arr[:, i] for i, (pn, _) in enumerate(props)}
-        else:  # elements with lists (faces): row by row, every length checked
-            cols = {pn: [] for pn, _ in props}
-            for _ in range(count):
-                for pn, t in props:
-                    if fmt == "ascii":
-                        try:
-                            if isinstance(t, tuple):
-                                k = int(tokens[ti])
-                                if k < 0 or ti + 1 + k > len(tokens):
-                                    raise _truncated(path, f"PLY {name} list ends early")
-                                cols[pn].append(np.array(tokens[ti + 1:ti + 1 + k], dtype=np.int64))
-                                ti += 1 + k
-                            else:
-                                cols[pn].append(float(tokens[ti]))
-                                ti += 1
-                        except (IndexError, ValueError):
-                            raise InputError(f"{path}: PLY {name} data is truncated or not numbers.") from None
-                    else:
-                        if isinstance(t, tuple):
-                            ct, it = np.dtype(endian + _PLY_NUMPY[t[1]]), np.dtype(endian + _PLY_NUMPY[t[2]])
-                            if pos + ct.itemsize > len(data):
-                                raise _truncated(path, f"PLY {name} data ends early")
-                            k = int(np.frombuffer(data, ct, 1, pos)[0])
-                            pos += ct.itemsize
-                            if k < 0 or pos + k * it.itemsize > len(data):
-                                raise _truncated(path, f"PLY {name} list ends early")
-                            cols[pn].append(np.frombuffer(data, it, k, pos).astype(np.int64))
-                            pos += k * it.itemsize
-                        else:
-                            dt = np.dtype(endian + _PLY_NUMPY[t])
-                            if pos + dt.itemsize > len(data):
-                                raise _truncated(path, f"PLY {name} data ends early")
-                            cols[pn].append(float(np.frombuffer(data, dt, 1, pos)[0]))
-                            pos += dt.itemsize
-        if name == "vertex" and verts is None:
-            verts = np.stack([np.asarray(cols[c], dtype=np.float64) for c in "xyz"], axis=1).reshape(-1, 3)
-        elif name == "face":
-            key = next((pn for pn, t in props if isinstance(t, tuple)), None)
-            if key is not None:
-                faces = _polygons_to_triangles(path, cols[key])
-    return verts, faces
+            continue
+        # per row and property: its offset (and for lists, the length)
+        steps = []
+        for pn, t in props:
+            if isinstance(t, tuple):
+                ct = struct.Struct(endian + _STRUCT[_PLY_NUMPY[t[1]]])
+                steps.append((ct, _PLY_TYPES[t[1]], _PLY_TYPES[t[2]]))
+            else:
+                steps.append((None, _PLY_TYPES[t], 0))
+        offsets = [[] for _ in props]
+        lengths = [[] for _ in props]
+        for _ in range(count):
+            for j, (st, a, b) in enumerate(steps):
+                if st is None:
+                    offsets[j].append(pos)
+                    pos += a
+                    continue
+                if pos + a > size:
+                    raise _truncated(path, f"PLY {name} data ends early")
+                k = st.unpack_from(data, pos)[0]
+                pos += a
+                if k < 0 or pos + k * b > size:
+                    raise _truncated(path, f"PLY {name} list ends early")
+                offsets[j].append(pos)
+                lengths[j].append(k)
+                pos += k * b
+        if pos > size:
+            raise _truncated(path, f"PLY {name} data ends early")
+
+        def gather(j: int, n: np.ndarray | None = None) -> np.ndarray:
+            t = props[j][1]
+            dt = np.dtype(endian + _PLY_NUMPY[t[2] if isinstance(t, tuple) else t])
+            start = np.asarray(offsets[j], np.int64)
+            if n is not None:  # list items: each row's start + item number * item size
+                start = np.repeat(start, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)) * dt.itemsize
+            return buf[start[:, None] + np.arange(dt.itemsize)].view(dt).reshape(-1)
+
+        if i == vi:
+            names = [pn for pn, _ in props]
+            verts = np.stack([gather(names.index(c)).astype(np.float64) for c in "xyz"], axis=1)
+        if i == fi:
+            j = next(j for j, (_, t) in enumerate(props) if isinstance(t, tuple))
+            n = np.asarray(lengths[j], np.int64)
+            tris = _fan(gather(j, n).astype(np.int64), n)
+    return verts, tris
 
 
-def _read_off(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    lines = [ln.split("#", 1)[0].split() for ln in path.read_bytes().decode("latin-1").splitlines()]
-    lines = [ln for ln in lines if ln]
-    if not lines or not lines[0][0].endswith("OFF") or lines[0][0].startswith("4"):
+# ----------------------------------------------------------------------------- OFF, OBJ, STL
+
+_COMMENT = re.compile(rb"#[^\r\n]*")
+
+
+def _read_off(path: Path, data: bytes) -> tuple[np.ndarray, np.ndarray]:
+    """OFF (and COFF, NOFF, STOFF, ...): line-based like the format -- a vertex line's first
+    three values, a face line's count and indices (colours after them ignored); comments and
+    blank lines skipped.
+
+    The body (vertex lines, then face lines) is read by trimesh's ASCII PLY parser, which
+    gives the polygons as written; trimesh's OFF reader mis-reads files with comments and
+    reorders the triangles of quads.
+    """
+    from trimesh.exchange.ply import load_ply
+
+    lines = [ln for ln in _COMMENT.sub(b"", data).splitlines() if ln.strip()]
+    head = lines[0].split() if lines else [b""]
+    kw = head[0].decode("latin-1")
+    if not kw.endswith("OFF") or kw.startswith("4"):
         raise InputError(f"{path}: not a 3-D OFF file (it does not start with OFF, COFF, NOFF, ...).")
-    kw = lines[0][0]
-    counts = lines[0][1:] if len(lines[0]) > 1 else (lines[1] if len(lines) > 1 else [])
-    first = 1 if len(lines[0]) > 1 else 2
+    counts, first = (head[1:], 1) if len(head) > 1 else ((lines[1].split() if len(lines) > 1 else []), 2)
     try:
         nv, nf = int(counts[0]), int(counts[1])
     except (IndexError, ValueError):
@@ -730,18 +893,84 @@ def _read_off(path: Path) -> tuple[np.ndarray, np.ndarray]:
     if nv < 0 or nf < 0 or first + nv + nf > len(lines):
         raise _truncated(path, f"OFF header claims {nv} vertices and {nf} faces, the file has "
                                f"{max(len(lines) - first, 0)} data lines")
+    head = (f"ply\nformat ascii 1.0\nelement vertex {nv}\nproperty double x\nproperty double y\n"
+            f"property double z\nelement face {nf}\nproperty list int int64 vertex_indices\n"
+            f"end_header\n").encode("ascii")
+    raw = load_ply(io.BytesIO(head + b"\n".join(lines[first:first + nv + nf])),
+                   fix_texture=False, skip_materials=True)["metadata"]["_ply_raw"]
+    if not nv:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+    verts = np.stack([_column(path, raw["vertex"]["data"][c], nv, "OFF vertex") for c in "xyz"], axis=1)
+    if not nf:
+        return verts, np.zeros((0, 3), np.int64)
+    return verts, _polygons(path, raw["face"]["data"]["vertex_indices"], nf)
+
+
+_OBJ_KEEP = re.compile(rb"^[ \t]*([vf][ \t][^\r\n]*)", re.MULTILINE)
+_OBJ_TAB = re.compile(rb"^([vf])[ \t]+", re.MULTILINE)
+_OBJ_REFS = re.compile(rb"/\S*")
+
+
+def _read_obj(path: Path, data: bytes) -> tuple[np.ndarray, np.ndarray]:
+    """Every ``v`` line in file order (x, y, z; colours ignored) and the ``f`` faces on them.
+
+    trimesh is given only the ``v`` and ``f`` lines, without comments and without the
+    ``/vt/vn`` part of face corners: it then neither splits vertices by texture or normal,
+    nor drops unreferenced ones, nor regroups faces by material. Faces of one size are
+    fan-triangulated here; a file mixing sizes is triangulated by trimesh (quads as
+    (p0 p1 p2), (p2 p3 p0)). Negative (relative) indices count from the last vertex of the file.
+    """
+    from trimesh.exchange.obj import load_obj
+
+    data = _COMMENT.sub(b"", data.replace(b"\\\r\n", b"").replace(b"\\\n", b""))
+    text = _OBJ_REFS.sub(b"", b"\n" + b"\n".join(_OBJ_KEEP.findall(data)) + b"\n")
+    if b"\t" in text:
+        text = _OBJ_TAB.sub(rb"\1 ", text)  # trimesh finds lines by "v " and "f "
     try:
-        verts = np.array([ln[:3] for ln in lines[first:first + nv]], dtype=np.float64).reshape(-1, 3)
-        polys = []
-        for ln in lines[first + nv:first + nv + nf]:
-            k = int(ln[0])
-            if k < 0 or len(ln) < 1 + k:
-                raise ValueError("short face")
-            polys.append(np.array(ln[1:1 + k], dtype=np.int64))
-    except (ValueError, IndexError):
-        raise InputError(f"{path}: OFF data holds a line that is not 3 coordinates or a face "
-                         f"'k i1 .. ik' of integers.") from None
-    return verts, _polygons_to_triangles(path, polys)
+        got = load_obj(io.StringIO(text.decode("latin-1")), skip_materials=True, maintain_order=True,
+                       group_material=False)
+    except IndexError as exc:  # trimesh indexes the vertices with the faces (0-based)
+        raise InputError(f"{path}: an OBJ face refers to a vertex the file does not have "
+                         f"({_one_line(exc)}).") from None
+    # one mesh: its keyword arguments (trimesh < 4.5) or a scene of it; no faces: a cloud
+    meshes = list(got["geometry"].values()) if "geometry" in got else [got] if "faces" in got else []
+    if not meshes:
+        v = got.get("vertices")
+        return np.zeros((0, 3)) if v is None else np.asarray(v), np.zeros((0, 3), np.int64)
+    if len(meshes) != 1:
+        raise InputError(f"{path}: OBJ faces were read as {len(meshes)} meshes, expected one.")
+    verts, faces = np.asarray(meshes[0]["vertices"]), np.asarray(meshes[0]["faces"])
+    if faces.ndim == 2 and faces.shape[1] != 3:
+        faces = _fan(faces.reshape(-1), np.full(faces.shape[0], faces.shape[1]))
+    return verts, faces
+
+
+def _read_stl(path: Path, data: bytes) -> tuple[np.ndarray, np.ndarray]:
+    """Binary or ASCII STL, every solid; the corners of the facets are joined where their
+    positions are equal (-0.0 = 0.0), numbered in order of first appearance."""
+    from trimesh.exchange.stl import load_stl_ascii, load_stl_binary
+
+    n = int.from_bytes(data[80:84], "little") if len(data) >= 84 else -1
+    if len(data) == 84 + 50 * n:
+        got = load_stl_binary(io.BytesIO(data))
+    else:
+        got = load_stl_ascii(io.StringIO(data.decode("latin-1")))
+    solids = list(got["geometry"].values()) if "geometry" in got else [got]
+    corners = [np.asarray(s["vertices"], np.float64).reshape(-1, 3) for s in solids if "vertices" in s]
+    if not corners:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+    corners = np.concatenate(corners)
+    # equal positions: equal bits once -0.0 and the NaNs are made one value each
+    key = np.ascontiguousarray(np.where(np.isnan(corners), np.nan, corners + 0.0)).view(np.uint64)
+    order = np.lexsort(key.T[::-1])  # stable: equal positions by corner number
+    new = np.ones(order.shape[0], bool)
+    new[1:] = (key[order[1:]] != key[order[:-1]]).any(axis=1)
+    first = order[new]  # each position's first corner
+    rank = np.empty(first.shape[0], np.int64)
+    rank[np.argsort(first)] = np.arange(first.shape[0])  # positions numbered by first corner
+    index = np.empty(order.shape[0], np.int64)
+    index[order] = rank[np.cumsum(new) - 1]
+    return corners[np.sort(first)], index.reshape(-1, 3)
 
 
 _PCD_TYPES = {("I", 1): "i1", ("I", 2): "i2", ("I", 4): "i4", ("I", 8): "i8", ("U", 1): "u1", ("U", 2): "u2",
@@ -848,7 +1077,7 @@ def _check_stl(path: Path, head: bytes, size: int) -> None:
         if size == 84 + 50 * n:
             return  # a consistent binary STL
     if head.lstrip().lower().startswith(b"solid"):
-        return  # ASCII STL (assimp reads it line by line)
+        return  # ASCII STL (read line by line)
     if size < 84:
         raise _header_fail(path, f"not an STL file ({size} bytes: neither ASCII 'solid' nor a binary header).")
     n = int.from_bytes(head[80:84], "little")

@@ -262,3 +262,86 @@ def test_fuzz_results_folder(tmp_path):
 
     target()
     json.loads(good)
+
+
+# ----------------------------------------------------------------------------- seeded mutations of mesh files
+
+def _ply_mixed(endian: str) -> bytes:
+    """Binary PLY with triangles and quads (lists of two lengths: pcsel's own pass reads it)."""
+    fmt = "binary_little_endian" if endian == "<" else "binary_big_endian"
+    faces = [[0, 1, 2], [0, 1, 2, 3], [1, 2, 3]]
+    head = (f"ply\nformat {fmt} 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
+            f"property uchar red\nelement face 3\nproperty list uchar int vertex_indices\nend_header\n")
+    return (head.encode() + b"".join(np.asarray(v, endian + "f4").tobytes() + b"\x07" for v in _V)
+            + b"".join(bytes([len(f)]) + np.asarray(f, endian + "i4").tobytes() for f in faces))
+
+
+def _stl_ascii() -> bytes:
+    facets = "".join("facet normal 0 0 1\nouter loop\n" + "".join(f"vertex {a} {b} {c}\n" for a, b, c in _V[t])
+                     + "endloop\nendfacet\n" for t in _T)
+    return f"solid s\n{facets}endsolid s\n".encode()
+
+
+MESH_SEEDS = {
+    ".ply": [_ply_binary, _ply_ascii, lambda: _ply_mixed("<"), lambda: _ply_mixed(">")],
+    ".off": [_off, lambda: b"OFF # c\n4 2 0\n" + b"".join(b"%g %g %g 1 1 1\n" % tuple(v) for v in _V)
+             + b"4 0 1 2 3 # quad\n3 1 2 3\n"],
+    ".obj": [_obj, lambda: b"mtllib x.mtl\n" + b"".join(b"v %g %g %g\n" % tuple(v) for v in _V)
+             + b"vt 0 0\nvn 0 0 1\nusemtl a\nf 1/1/1 2/1/1 3/1/1 4/1/1\ng b\nf -3//1 -2//1 -1//1\n"],
+    ".stl": [_stl, _stl_ascii],
+}
+
+
+def _mutate(rng: np.random.Generator, data: bytes) -> bytes:
+    """``data`` cut short, replaced by random bytes, with a header number made a lie, or with
+    a few bytes flipped, inserted (often digits, signs, separators), deleted or repeated."""
+    out = bytearray(data)
+    kind = rng.integers(6)
+    if kind == 0:
+        return bytes(out[: rng.integers(0, len(out))])
+    if kind == 1:
+        return rng.integers(0, 256, rng.integers(0, 512), dtype=np.uint8).tobytes()
+    if kind == 2:
+        digits = [i for i, ch in enumerate(out[:400]) if chr(ch).isdigit()]
+        if digits:
+            i = int(rng.choice(digits))
+            out[i:i + 1] = str(int(rng.choice([0, 1, 2, 4, 5, 255, 256, 2**31, 2**32 + 3, 10**12]))).encode()
+        return bytes(out)
+    for _ in range(rng.integers(1, 8)):
+        pos = int(rng.integers(0, max(len(out), 1)))
+        op = rng.integers(4)
+        if op == 0 and out:
+            out[pos] = int(rng.integers(256))
+        elif op == 1:
+            out[pos:pos] = bytes(rng.choice(list(b"0123456789 \n-.e#/vfnan"), rng.integers(1, 12)).tolist())
+        elif op == 2:
+            del out[pos:pos + int(rng.integers(1, 16))]
+        elif out:
+            j = int(rng.integers(0, len(out)))
+            out[pos:pos] = out[j:j + int(rng.integers(1, 40))]
+    return bytes(out)
+
+
+@pytest.mark.parametrize("suffix", sorted(MESH_SEEDS))
+def test_mesh_readers_on_seeded_mutations(suffix, tmp_path):
+    """200 mutated files per mesh format (seeded, so every run reads the same files): each is
+    a valid result or one InputError line naming the file -- never another exception. trimesh
+    is pure numpy (no segfault to guard against), so they are read in this process."""
+    rng = np.random.default_rng(sum(map(ord, suffix)))
+    seeds = [make() for make in MESH_SEEDS[suffix]]
+    path = tmp_path / ("fuzz" + suffix)
+    results = 0
+    for i in range(200):
+        path.write_bytes(_mutate(rng, seeds[i % len(seeds)]))
+        try:
+            comps, _ = read_surface_file(path)
+        except PcselError as exc:
+            msg = str(exc)
+            assert str(path) in msg and "\n" not in msg, msg
+            continue
+        results += 1
+        for comp in comps:
+            assert np.isfinite(comp.vertices).all()
+            if comp.triangles.size:
+                assert comp.triangles.min() >= 0 and comp.triangles.max() < comp.vertices.shape[0]
+    assert 0 < results < 200  # the mutations reach the readers both ways

@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 import pcsel
 from pcsel.cli import app
 
-from .conftest import sphere_field
+from .conftest import invoke_twice, sphere_field
 
 runner = CliRunner()
 
@@ -31,7 +31,7 @@ def test_select_round_trip_matches_api(tmp_path):
     out = tmp_path / "res"
     args = ["select", str(tmp_path / "sphere.npy"), "--epsilon", "2", "--isovalues", "3,5,7,9",
             "--coarse-points", "64", "--dense-points", "1024", "--out", str(out), "-q"]
-    r = runner.invoke(app, args)
+    r = invoke_twice(runner, args)
     assert r.exit_code == 0, r.output
     assert "representatives" in r.stdout and str(out) in r.stdout
     doc = json.loads((out / "selection.json").read_text())
@@ -40,11 +40,23 @@ def test_select_round_trip_matches_api(tmp_path):
     assert doc["representatives"] == [list(n) for n in api.representatives]
     assert doc["components"] == api.to_dict()["components"]
     # refuses to overwrite without --overwrite, with one line
-    r = runner.invoke(app, args)
+    r = invoke_twice(runner, args)
     assert r.exit_code == 1 and "--overwrite" in r.output
     assert "Traceback" not in r.output
-    r = runner.invoke(app, args + ["--overwrite"])
+    r = invoke_twice(runner, args + ["--overwrite"])
     assert r.exit_code == 0
+
+
+def test_raw_volume_with_spacing(tmp_path):
+    """A .raw volume with --shape/--dtype/--spacing (the README's skull line), cache on, cold then warm."""
+    sphere_field(16).tofile(tmp_path / "v.raw")
+    out = tmp_path / "res"
+    r = invoke_twice(runner, ["select", str(tmp_path / "v.raw"), "--shape", "16,16,16", "--dtype", "float32",
+                              "--spacing", "1.5,1.5,2", "--levels", "4", "--epsilon", "1.5", "--coarse-points",
+                              "32", "--dense-points", "256", "-q", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    doc = json.loads((out / "selection.json").read_text())
+    assert doc["parameters"]["epsilon_unit"] == 1.5 and len(doc["levels"]) == 4
 
 
 def test_errors_are_one_line_with_exit_code_1(tmp_path):
@@ -53,7 +65,7 @@ def test_errors_are_one_line_with_exit_code_1(tmp_path):
         (["select", "distorted-sphere", "--epsilon", "-1"], "'epsilon'"),
         (["select", "distorted-sphere", "--epsilon", "1", "--refinement", "magic"], "'refinement'"),
     ):
-        r = runner.invoke(app, args + ["--out", str(tmp_path / "o")])
+        r = invoke_twice(runner, args + ["--out", str(tmp_path / "o")])
         assert r.exit_code == 1, r.output
         assert needle in r.output and "Traceback" not in r.output
         assert len([ln for ln in r.output.strip().splitlines() if ln.strip()]) == 1
@@ -61,7 +73,7 @@ def test_errors_are_one_line_with_exit_code_1(tmp_path):
 
 
 def test_usage_error_is_exit_code_2():
-    r = runner.invoke(app, ["select", "distorted-sphere"])  # --epsilon missing
+    r = invoke_twice(runner, ["select", "distorted-sphere"])  # --epsilon missing
     assert r.exit_code == 2
 
 
@@ -71,7 +83,7 @@ def test_datasets_list():
 
 
 def test_demo_writes_the_results_folder(tmp_path):
-    r = runner.invoke(app, ["demo", "--out", str(tmp_path / "demo"), "-q"])
+    r = invoke_twice(runner, ["demo", "--out", str(tmp_path / "demo"), "-q"])
     assert r.exit_code == 0, r.output
     doc = json.loads((tmp_path / "demo" / "selection.json").read_text())
     assert len(doc["levels"]) == 32 and doc["parameters"]["source"] == "distorted-sphere"

@@ -26,7 +26,7 @@ import pcsel
 from pcsel import SolverError
 from pcsel.cli import app
 
-from .conftest import sphere_field
+from .conftest import invoke_twice, sphere_field
 
 FAST = dict(coarse_points=32, dense_points=128, cache=None, jobs=1)
 PCSEL = [sys.executable, "-m", "pcsel.cli"]
@@ -114,6 +114,10 @@ def test_keyboard_interrupt_in_process_is_exit_130_with_a_message(tmp_path, monk
     r = runner.invoke(app, ["select", str(tmp_path / "v.npy"), "--epsilon", "1", "--no-cache",
                             "--out", str(tmp_path / "o")])
     assert r.exit_code == 130 and "interrupted" in r.output and "no cache" in r.output
+    assert not (tmp_path / "o").exists()
+    # with the default cache on: the message says the next run resumes
+    r = invoke_twice(runner, ["select", str(tmp_path / "v.npy"), "--epsilon", "1", "--out", str(tmp_path / "o")])
+    assert r.exit_code == 130 and "interrupted" in r.output and "resumes" in r.output
     assert not (tmp_path / "o").exists()
 
 
@@ -265,9 +269,9 @@ def test_cli_reports_write_failure_in_one_line(tmp_path, monkeypatch):
 
     monkeypatch.setattr(psel, "_write_ragged", full)
     np.save(tmp_path / "v.npy", sphere_field(12))
-    r = runner.invoke(app, ["select", str(tmp_path / "v.npy"), "--epsilon", "2", "--levels", "2", "--no-cache",
-                            "-q", "--coarse-points", "32", "--dense-points", "64", "--jobs", "1",
-                            "--out", str(tmp_path / "o")])
+    r = invoke_twice(runner, ["select", str(tmp_path / "v.npy"), "--epsilon", "2", "--levels", "2",
+                              "-q", "--coarse-points", "32", "--dense-points", "64", "--jobs", "1",
+                              "--out", str(tmp_path / "o")])
     assert r.exit_code == 1 and r.output.startswith("error:") and "No space left" in r.output
     assert "Traceback" not in r.output and not (tmp_path / "o").exists()
 
@@ -289,9 +293,9 @@ def test_solver_iteration_limit_is_an_error_never_a_warning(tmp_path, monkeypatc
         pcsel.select(sphere_field(14), levels=3, epsilon=2, **FAST)
     assert "\n" not in str(err.value) and "result code 3" in str(err.value)
     np.save(tmp_path / "v.npy", sphere_field(14))
-    r = runner.invoke(app, ["select", str(tmp_path / "v.npy"), "--epsilon", "2", "--levels", "3", "--no-cache",
-                            "-q", "--coarse-points", "32", "--dense-points", "64", "--jobs", "1",
-                            "--out", str(tmp_path / "o")])
+    r = invoke_twice(runner, ["select", str(tmp_path / "v.npy"), "--epsilon", "2", "--levels", "3",
+                              "-q", "--coarse-points", "32", "--dense-points", "64", "--jobs", "1",
+                              "--out", str(tmp_path / "o")])
     assert r.exit_code == 1 and "error:" in r.output and "numItermax" in r.output
     assert "Traceback" not in r.output and not (tmp_path / "o").exists()
 

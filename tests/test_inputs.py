@@ -20,7 +20,7 @@ from pcsel import InputError, ParameterError, PcselError
 from pcsel.cli import app
 from pcsel.io import check_surface_header, read_surface_file, read_volume, volume_memory
 
-from .conftest import sphere_field
+from .conftest import invoke_twice, sphere_field
 
 FAST = dict(coarse_points=32, dense_points=128, cache=None, jobs=1)
 runner = CliRunner()
@@ -33,8 +33,8 @@ def one_line(exc: BaseException) -> str:
 
 
 def cli(*args: str):
-    return runner.invoke(app, ["select", "--no-cache", "-q", "--coarse-points", "32",
-                               "--dense-points", "128", *args])
+    """`pcsel select ARGS` as a user runs it: the default cache on, cold then warm (same result)."""
+    return invoke_twice(runner, ["select", "-q", "--coarse-points", "32", "--dense-points", "128", *args])
 
 
 def cli_error(result) -> str:
@@ -268,7 +268,7 @@ def test_bad_parameters_name_parameter_rule_and_value(kw, needle):
     (["--epsilon", "nan"], 1, "'epsilon' parameter"),
     (["--epsilon", "1", "--levels", "0"], 1, "'levels' parameter"),
     (["--epsilon", "1", "--dense-points", "0"], 1, "'dense_points' parameter"),
-    (["--epsilon", "1", "--jobs", "0"], 1, "--jobs must be an integer >= 1"),
+    (["--epsilon", "1", "--jobs", "0"], 1, "'jobs' parameter of select must be an integer >= 1"),
     (["--epsilon", "1", "--measure", "nope"], 1, "'measure' parameter"),
     (["--epsilon", "abc"], 2, "Invalid value"),          # usage: not a number
     (["--levels", "3"], 2, "Missing option"),            # usage: --epsilon is required
@@ -535,7 +535,7 @@ def test_files_that_crash_open3d_are_one_line_errors():
     assert all(line in ("error 0",) or line.startswith("ok") for line in r.stdout.splitlines())
 
 
-def test_own_ply_off_pcd_readers_match_open3d_on_valid_files(tmp_path):
+def test_ply_off_pcd_readers_match_open3d_on_valid_files(tmp_path):
     import open3d as o3d
 
     mesh = o3d.geometry.TriangleMesh.create_sphere(1.0, 8)
@@ -561,3 +561,175 @@ def test_own_ply_off_pcd_readers_match_open3d_on_valid_files(tmp_path):
                + b"\x04" + np.array([0, 1, 2, 3], ">i4").tobytes())
     comps, _ = read_surface_file(quad)
     assert comps[0].triangles.shape == (2, 3) and comps[0].area == pytest.approx(6.0)
+
+
+# ----------------------------------------------------------------------------- mesh readers (trimesh)
+
+def _binary_ply(path, verts, faces, endian="<"):
+    """A minimal binary PLY writer: float32 vertices, faces as uchar-counted int32 lists."""
+    fmt = "binary_little_endian" if endian == "<" else "binary_big_endian"
+    head = (f"ply\nformat {fmt} 1.0\nelement vertex {len(verts)}\nproperty float x\nproperty float y\n"
+            f"property float z\nelement face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n")
+    with open(path, "wb") as fh:
+        fh.write(head.encode())
+        fh.write(np.asarray(verts, endian + "f4").tobytes())
+        if all(len(f) == len(faces[0]) for f in faces):  # one record array
+            rec = np.empty(len(faces), [("n", "u1"), ("v", endian + "i4", (len(faces[0]),))])
+            rec["n"], rec["v"] = len(faces[0]), faces
+            fh.write(rec.tobytes())
+        else:
+            for f in faces:
+                fh.write(bytes([len(f)]) + np.asarray(f, endian + "i4").tobytes())
+    return path
+
+
+def test_binary_ply_of_135k_faces_is_read_exactly_and_fast(tmp_path):
+    """The issue's case: a marching-cubes sphere of ~135k faces; trimesh reads it in
+    milliseconds (the per-face loop took 0.9 s) and the arrays are the file's, bit for bit."""
+    import time
+
+    from skimage.measure import marching_cubes
+
+    from pcsel.components import split_components
+    from pcsel.io import _read_mesh
+
+    ax = np.linspace(-1, 1, 152)
+    x, y, z = np.meshgrid(ax, ax, ax, indexing="ij")
+    verts, faces, _, _ = marching_cubes(np.sqrt(x * x + y * y + z * z), 0.8)
+    assert 130_000 < len(faces) < 140_000
+    path = _binary_ply(tmp_path / "sphere.ply", verts, faces)
+    _read_mesh(_binary_ply(tmp_path / "warm.ply", verts[:3], faces[:1] * 0), ".ply")  # imports trimesh
+    t0 = time.perf_counter()
+    got_v, got_t = _read_mesh(path, ".ply")
+    took = time.perf_counter() - t0
+    want_v = verts.astype(np.float32).astype(np.float64)
+    assert got_v.dtype == np.float64 and np.array_equal(got_v, want_v)
+    assert got_t.dtype == np.int64 and np.array_equal(got_t, faces.astype(np.int64))
+    assert took < 0.5, took  # ~5 ms; the per-face loop it replaces took 0.9-3 s
+    comps, dropped = read_surface_file(path)
+    want, _ = split_components(want_v, faces)
+    assert len(comps) == len(want) == 1 and not dropped
+    assert np.array_equal(comps[0].vertices, want[0].vertices)
+    assert np.array_equal(comps[0].triangles, want[0].triangles)
+
+
+_V12 = np.random.default_rng(3).standard_normal((12, 3))
+#: tri, quad, pentagon, 2-gon (skipped), hexagon, quad
+_POLYS = [[0, 1, 2], [0, 1, 2, 3], [4, 5, 6, 7, 8], [9, 10], [0, 2, 4, 6, 8, 10], [11, 0, 1, 2]]
+_FAN = [[0, 1, 2], [0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7], [4, 7, 8],
+        [0, 2, 4], [0, 4, 6], [0, 6, 8], [0, 8, 10], [11, 0, 1], [11, 1, 2]]
+
+
+def test_polygons_are_fan_triangulated_in_file_order(tmp_path):
+    """As pcsel's own parsers did: (p0 p1 p2), (p0 p2 p3), ... face after face, for binary
+    PLY (lists of mixed lengths, which trimesh alone cannot read), ASCII PLY and OFF."""
+    from pcsel.io import _read_mesh
+
+    ascii_v = "".join(f"{a!r} {b!r} {c!r}\n" for a, b, c in _V12.tolist())
+    ascii_f = "".join(f"{len(p)} {' '.join(map(str, p))}\n" for p in _POLYS)
+    files = {
+        "le.ply": _binary_ply(tmp_path / "le.ply", _V12, _POLYS),
+        "be.ply": _binary_ply(tmp_path / "be.ply", _V12, _POLYS, ">"),
+        "a.ply": ply(tmp_path / "a.ply", ["format ascii 1.0", "comment by hand", "element vertex 12",
+                                         "property double x", "property double y", "property double z",
+                                         "element face 6", "property list uchar int vertex_indices"],
+                     (ascii_v + ascii_f).encode()),
+        "c.off": tmp_path / "c.off",
+    }
+    (tmp_path / "c.off").write_text("OFF\n# a comment\n12 6 0\n" + ascii_v.replace("\n", "  # v\n", 2)
+                                    + "\n" + ascii_f.replace("\n", " 255 0 0\n"))
+    for name, path in files.items():
+        verts, tris = _read_mesh(path, path.suffix)
+        want_v = _V12.astype(np.float32) if name.endswith("e.ply") else _V12
+        assert np.array_equal(verts, want_v.astype(np.float64)), name
+        assert tris.tolist() == _FAN, name
+    # one size of polygon: quads as two triangles each, in order
+    quads = _binary_ply(tmp_path / "q.ply", _V12, [[0, 1, 2, 3], [4, 5, 6, 7], [8, 9, 10, 11]])
+    assert _read_mesh(quads, ".ply")[1].tolist() == [[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7],
+                                                     [8, 9, 10], [8, 10, 11]]
+
+
+def test_ply_extra_properties_and_elements_change_nothing(tmp_path):
+    """Colours, normals, texture coordinates, other face lists, odd list names, edges and
+    trailing bytes: trimesh never sees them under names it would act on."""
+    from pcsel.io import _read_mesh
+
+    tris = [[0, 1, 2], [1, 2, 3]]
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    rows = b"".join(np.array(p, "<f4").tobytes() + np.array([0.5, 0.5, 0, 0, 1], "<f4").tobytes()
+                    + bytes([9, 8, 7]) for p in v)
+    faces = b"".join(bytes([3]) + np.array(t, "<u4").tobytes() + bytes([6]) + np.zeros(6, "<f4").tobytes()
+                     for t in tris)
+    path = ply(tmp_path / "x.ply", ["format binary_little_endian 1.0", "comment TextureFile missing.png",
+                                    "element vertex 4", "property float x", "property float y",
+                                    "property float z", "property float u", "property float v",
+                                    "property float nx", "property float ny", "property float nz",
+                                    "property uchar red", "property uchar green", "property uchar blue",
+                                    "element face 2", "property list uchar uint vertex_idx",
+                                    "property list uchar float texcoord",
+                                    "element edge 1", "property int vertex1", "property int vertex2"],
+               rows + faces + np.array([0, 1], "<i4").tobytes() + b"\n")
+    verts, got = _read_mesh(path, ".ply")
+    assert np.array_equal(verts, v) and got.tolist() == tris
+
+
+def test_obj_keeps_the_files_vertices_and_face_order(tmp_path):
+    """Every v line in order (also unreferenced ones) as float64, faces on them in file order:
+    texture/normal references, materials, groups and comments change nothing."""
+    from pcsel.io import _read_mesh
+
+    path = tmp_path / "m.obj"
+    path.write_text("# exported\nmtllib m.mtl\nv 0.1 0 0\nv 1 0 0 # c\nv 0 1 0 1 0 0\nv\t0 0 1\nv 9 9 9\n"
+                    "vt 0 0\nvt 1 1\nvn 0 0 1\nvn 1 0 0\ng a\nusemtl red\nf 1/1/1 2/2/1 3/1/1\n"
+                    "o b\nusemtl blue\nf 1//2 2//2 4//2\ns off\nusemtl red\nf 4/1 3/2 2/1\n")
+    verts, tris = _read_mesh(path, ".obj")
+    assert verts.tolist() == [[0.1, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [9, 9, 9]]
+    assert tris.tolist() == [[0, 1, 2], [0, 1, 3], [3, 2, 1]]
+    comps, _ = read_surface_file(path)
+    assert len(comps) == 1 and comps[0].triangles.shape == (3, 3)
+    path.write_text("v 0 0 0\nv 2 0 0\nv 2 3 0\nv 0 3 0\nf 1 2 3 4\n")  # quads (Open3D skipped them)
+    assert _read_mesh(path, ".obj")[1].tolist() == [[0, 1, 2], [0, 2, 3]]
+    assert read_surface_file(path)[0][0].area == pytest.approx(6.0)
+
+
+def test_stl_corners_are_joined_on_equal_positions(tmp_path):
+    """STL stores each facet's corners: they are joined where the positions are equal
+    (Open3D joined them only where the facet normals were equal too, so a curved STL was
+    one component per triangle), numbered by first appearance."""
+    import trimesh
+
+    from pcsel.io import _read_mesh
+
+    sphere = trimesh.creation.icosphere(2)
+    for name, kind in (("b.stl", "stl"), ("a.stl", "stl_ascii")):
+        path = tmp_path / name
+        data = sphere.export(file_type=kind)
+        path.write_bytes(data if isinstance(data, bytes) else data.encode())
+        comps, _ = read_surface_file(path)
+        assert len(comps) == 1 and comps[0].vertices.shape == (162, 3), name
+        assert comps[0].area == pytest.approx(sphere.area, rel=1e-6), name
+    corners = np.array([[[5, 5, 5], [1, 0, 0], [0, 1, 0]], [[0, 1, 0], [-0.0, 0, 0], [1, 0, 0]]], "<f4")
+    path = tmp_path / "o.stl"
+    path.write_bytes(b"\0" * 80 + struct.pack("<I", 2) + b"".join(
+        np.array([0, 0, 1], "<f4").tobytes() + c.tobytes() + b"\0\0" for c in corners))
+    verts, tris = _read_mesh(path, ".stl")
+    assert verts.tolist() == [[5, 5, 5], [1, 0, 0], [0, 1, 0], [0, 0, 0]]
+    assert tris.tolist() == [[0, 1, 2], [2, 3, 1]]
+
+
+def test_trimesh_is_imported_on_first_read_and_stays_quiet(tmp_path):
+    """pcsel does not import trimesh until a mesh file is read, and what trimesh logs about a
+    malformed file (with a traceback) never reaches stderr."""
+    import subprocess
+    import sys
+
+    stl = tmp_path / "bad_normals.stl"
+    stl.write_text("solid s\nfacet normal a b c\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\n"
+                   "endloop\nendfacet\nendsolid s\n")
+    code = ("import sys, pcsel, pcsel.io\nassert 'trimesh' not in sys.modules\n"
+            "comps, _ = pcsel.io.read_surface_file(sys.argv[1])\nassert 'trimesh' in sys.modules\n"
+            "print(len(comps))\n")
+    r = subprocess.run([sys.executable, "-c", code, str(stl)], capture_output=True, text=True, timeout=120,
+                       cwd=Path(__file__).parents[1])
+    assert r.returncode == 0 and r.stdout.strip() == "1", (r.stdout, r.stderr[-2000:])
+    assert r.stderr == "", r.stderr[-2000:]

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import io
 import math
-import os
 import re
 import struct
 import zipfile
@@ -28,9 +27,10 @@ from pathlib import Path
 import numpy as np
 
 from .components import Component, split_components
-from .errors import InputError, check_memory, format_bytes
+from .errors import InputError, available_memory, check_memory, format_bytes
 from .isosurface import Volume
 from .level import natural_key, number_in_name
+from .options import parse_spacing
 
 __all__ = [
     "VOLUME_SUFFIXES", "MESH_SUFFIXES", "CLOUD_SUFFIXES",
@@ -67,24 +67,10 @@ def volume_memory(shape, itemsize: int, loaded: bool = False) -> int:
     return voxels * ((1 if loaded else 2) * int(itemsize) + MC_BYTES_PER_VOXEL)
 
 
-def _available_memory() -> int:
-    try:
-        with open("/proc/meminfo", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    try:
-        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):  # pragma: no cover - not POSIX
-        return 16 * 2**30
-
-
 def memory_limit(max_memory=None) -> float:
     """Bytes a volume may take: ``max_memory`` (validated), else 80 % of the available memory."""
     v = check_memory("max_memory", max_memory, "select")
-    return MEMORY_FRACTION * _available_memory() if v is None else v
+    return MEMORY_FRACTION * available_memory() if v is None else v
 
 
 def check_volume_memory(shape, dtype, source, max_memory=None, loaded: bool = False) -> None:
@@ -177,9 +163,7 @@ def read_volume(path, *, shape=None, dtype=None, byteorder: str = "little",
             raise InputError(f"{path}: is a folder, not a {suffix} file.")
         if path.stat().st_size == 0:
             raise InputError(f"{path}: file is empty.")
-    spacing_given = _parse3(spacing, "spacing", path)
-    if spacing_given is not None and not all(math.isfinite(s) and s > 0 for s in spacing_given):
-        raise InputError(f"{path}: --spacing values must be finite and > 0, got {spacing_given}.")
+    spacing_given = parse_spacing(spacing, "read_volume")
     memory_limit(max_memory)  # validate before any reading
     origin = (0.0, 0.0, 0.0)
     axes = ""

@@ -26,7 +26,6 @@ raised when even that would not fit in memory.
 
 from __future__ import annotations
 
-import os
 import warnings
 from dataclasses import dataclass, field
 
@@ -35,7 +34,7 @@ import ot
 from scipy.spatial.distance import cdist
 
 from . import _sparse_mcf
-from .errors import InputError, ParameterError, SolverError, check_choice
+from .errors import InputError, ParameterError, SolverError, available_memory, check_choice
 
 __all__ = ["TransportPlan", "TransportWarning", "transport_plan", "mcf_distance", "as_cloud"]
 
@@ -158,21 +157,9 @@ def _integer_masses(n: int, m: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
-def _available_memory() -> int:
-    """Bytes of memory available now (``MemAvailable``), or physical memory."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-
-
 def _dense_fits(n: int, m: int) -> bool:
     """True when the dense solver's ``n * m`` arrays fit in 80% of free memory."""
-    return DENSE_BYTES_PER_PAIR * n * m <= 0.8 * _available_memory()
+    return DENSE_BYTES_PER_PAIR * n * m <= 0.8 * available_memory()
 
 
 def _warm_potentials(warm: TransportPlan | None, n: int, m: int):

@@ -332,7 +332,7 @@ def test_fallback_that_cannot_fit_raises(monkeypatch):
     A, B = sphere(200, rng), ellipsoid(200, rng)
     monkeypatch.setattr(_sparse_mcf.Certificate, "scan",
                         lambda self, u, v, tol: (-1.0, np.array([0]), np.array([0])))
-    monkeypatch.setattr(transport, "_available_memory", lambda: 1000)
+    monkeypatch.setattr(transport, "available_memory", lambda: 1000)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", TransportWarning)
         with pytest.raises(SolverError, match="memory"):
@@ -414,7 +414,7 @@ def test_auto_picks_dense_small_and_sparse_large(monkeypatch):
     assert transport_plan(A, C).method == "dense"
     assert transport_plan(C[:301], C).method == "sparse"
     # ... unless the dense problem would not fit in memory
-    monkeypatch.setattr(transport, "_available_memory", lambda: 1000)
+    monkeypatch.setattr(transport, "available_memory", lambda: 1000)
     assert transport_plan(A, C).method == "sparse"
 
 

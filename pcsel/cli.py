@@ -172,9 +172,12 @@ SchedulerOpt = Annotated[Optional[str], typer.Option("--scheduler", help="Run th
 def _run_options(cache: Optional[str], no_cache: bool, jobs: Optional[int], scheduler: Optional[str]) -> dict:
     """The cache/jobs/scheduler keywords of pcsel.select from the CLI options."""
     from .cache import Reuse, default_location
+    from .options import check_jobs
 
-    if jobs is not None and jobs < 1:
-        fail(f"--jobs must be an integer >= 1 (leave it out for all cores). Got {jobs} instead.")
+    try:
+        check_jobs(jobs)  # the one check select makes, before anything else runs
+    except PcselError as exc:
+        fail(str(exc))
     if no_cache and cache is not None:
         fail("give either --cache DIR or --no-cache, not both.")
     return dict(cache=None if no_cache else (cache or default_location()), jobs=jobs, scheduler=scheduler,
@@ -230,6 +233,10 @@ def select(
                                               "1 per point, surplus spread at random).")] = "uniform",
     refinement: Annotated[str, typer.Option(help="greedy (the paper's growing windows) or split (split at the "
                                                  "worst node, recurse).")] = "greedy",
+    deviation: Annotated[str, typer.Option(help="surface (the surfaces' own deviation from the interpolation: "
+                                                "advected meshes, exact point-to-triangle distances) or samples "
+                                                "(Hausdorff of the dense clouds, the paper's literal reading; its "
+                                                "floor is the sample spacing).")] = "surface",
     method: Annotated[str, typer.Option(help="Whose representatives to write: pcsel, or a baseline on the same "
                                              "levels: contour-tree, similarity-map (both are recorded "
                                              "in selection.json either way).")] = "pcsel",
@@ -260,7 +267,7 @@ def select(
                 shape=shape, dtype=dtype, byteorder=byteorder, max_memory=max_memory,
                 coarse_points=coarse_points,
                 dense_points=dense_points, sampling=sampling, min_area=min_area, measure=measure,
-                refinement=refinement, seed=seed, method=method, progress=prog, **run)
+                refinement=refinement, deviation=deviation, seed=seed, method=method, progress=prog, **run)
             sel.save(out_dir, overwrite=overwrite)
     except PcselError as exc:
         fail(str(exc))

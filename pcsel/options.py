@@ -52,7 +52,7 @@ SAMPLINGS = ("poisson", "vertices")
 #: Path subdivision schemes (see :mod:`pcsel.refinement`).
 REFINEMENTS = ("greedy", "split")
 #: How a node's deviation from an interpolate is measured (see :mod:`pcsel.deviation`).
-DEVIATIONS = ("samples",)
+DEVIATIONS = ("surface", "samples")
 
 _FUNC = "select"
 _ADDRESS = re.compile(r"^(tcp|tls|ws|wss|ucx|inproc)://\S+$")
@@ -154,11 +154,13 @@ class RefineOptions:
     measure: str = "uniform"
     refinement: str = "greedy"
     method: str = "pcsel"
+    deviation: str = "surface"
 
     def __post_init__(self):
         object.__setattr__(self, "epsilon", check_positive("epsilon", self.epsilon, _FUNC))
         check_choice("measure", self.measure, _FUNC, MEASURES)
         check_choice("refinement", self.refinement, _FUNC, REFINEMENTS)
+        check_choice("deviation", self.deviation, _FUNC, DEVIATIONS)
         check_choice("method", self.method, _FUNC, METHODS)
 
 
@@ -236,7 +238,7 @@ class Options:
             isovalue=lv.isovalue, spacing=None if self.read.spacing is None else list(self.read.spacing),
             coarse_points=sa.coarse_points, dense_points=sa.dense_points, sampling=sa.sampling,
             min_area=min_area, measure=rf.measure, refinement=rf.refinement, seed=sa.seed,
-            resolution=resolution,
+            resolution=resolution, deviation=rf.deviation,
         )
 
 

@@ -202,7 +202,8 @@ def select(source, *, epsilon: float, levels: int | None = None, isovalues=None,
            coarse_points: int = 256, dense_points: int = 4096, sampling: str = "poisson",
            min_area: float | None = None, measure: str = "uniform", refinement: str = "greedy",
            seed: int = 0, progress: Progress | None = None, cache=None, jobs: int | None = None,
-           scheduler=None, reuse: Reuse | None = None, method: str = "pcsel") -> Selection:
+           scheduler=None, reuse: Reuse | None = None, method: str = "pcsel",
+           deviation: str = "surface") -> Selection:
     """Select the representative surfaces of a set of surfaces.
 
     Parameters
@@ -245,6 +246,14 @@ def select(source, *, epsilon: float, levels: int | None = None, isovalues=None,
         Masses of the MCF problem (see :func:`pcsel.transport.transport_plan`).
     refinement : {"greedy", "split"}
         Path subdivision scheme (see :mod:`pcsel.refinement`).
+    deviation : {"surface", "samples"}
+        How a node's deviation from an interpolate is measured. ``surface``
+        (default): between the surfaces themselves -- the end meshes advected
+        along the smoothed transport plan against the node's mesh, exact
+        point-to-triangle distances (:mod:`pcsel.deviation`), a noise floor
+        far below a cell. ``samples``: Hausdorff distance between the node's
+        dense cloud and the interpolated cloud (the paper's literal reading),
+        whose floor is the dense sample spacing ``parameters.resolution``.
     seed : int
         Seed of all sampling (results are bit-identical for a fixed seed).
     progress : callable (stage, done, total), optional
@@ -318,9 +327,14 @@ def _select(ex: Executor, sl: SampledLevels, opts: Options) -> Selection:
     n = len(level_list)
     eps_world = rf.epsilon * inp.unit
     notes: list[str] = list(sl.notes)  # masked NaN voxels, dropped NaN points, empty isovalues
-    if sl.resolution is not None and eps_world < sl.resolution:
+    if rf.deviation == "samples" and sl.resolution is not None and eps_world < sl.resolution:
         notes.append(f"epsilon {eps_world:.3g} (world units) is below the dense sampling resolution "
-                     f"~{sl.resolution:.3g}: deviations that small are sampling noise; raise dense_points.")
+                     f"~{sl.resolution:.3g}: deviations that small are sampling noise; raise dense_points "
+                     f"or use deviation 'surface'.")
+    if rf.deviation == "surface" and any(c.is_cloud for lv in level_list for c in lv.components):
+        notes.append("deviation 'surface' on point clouds: a cloud is its own surface (point-to-point "
+                     "distances to the input points), so deviations below ~1.5 input point spacings are "
+                     "sampling noise.")
     tseed = opts.transport_seed
 
     # 3. matching
@@ -341,14 +355,23 @@ def _select(ex: Executor, sl: SampledLevels, opts: Options) -> Selection:
     paths = build_paths([len(lv.components) for lv in level_list], edges)
 
     # 4. refinement
+    surface = rf.deviation == "surface"
+    radius = deviation_radius(sl.resolution) if surface else None
     args, keys = [], []
     for path in paths:
         clouds = [sl.dense[node] for node in path]
         areas = [_area_of(level_list, node) for node in path]
         ids = [sl.dense_ids.get(node) for node in path] if ex.cache is not None else None
-        args.append((clouds, areas, eps_world, rf.refinement, rf.measure, sa.seed, ex.cache, ids))
+        extra, key_extra = (), {}
+        if surface:
+            mesh_ids = ([f"{sl.level_keys[lv]}:{k}" if sl.level_keys[lv] else None for lv, k in path]
+                        if ex.cache is not None else None)
+            extra = ("surface", [level_list[lv].components[k] for lv, k in path], mesh_ids, radius)
+            key_extra = dict(deviation="surface", meshes=mesh_ids, radius=radius)
+        args.append((clouds, areas, eps_world, rf.refinement, rf.measure, sa.seed, ex.cache, ids, *extra))
         keys.append(stage_key("refinement", clouds=ids, areas=areas, epsilon=eps_world, method=rf.refinement,
-                              measure=rf.measure, seed=tseed) if ids and all(ids) else None)
+                              measure=rf.measure, seed=tseed, **key_extra)
+                    if ids and all(ids) and (not surface or all(key_extra["meshes"])) else None)
     refined = ex.memo_map("refinement", "refinement", keys, args)
     segments: list[SegmentRecord] = []
     fallbacks = 0
@@ -391,6 +414,18 @@ def sampling_resolution(largest_area: float, dense_points: int) -> float | None:
     if largest_area <= 0:
         return None
     return math.sqrt(largest_area / dense_points)
+
+
+def deviation_radius(resolution: float | None) -> float | None:
+    """Median radius of the surface deviation (world units, :func:`pcsel.deviation.default_radius`).
+
+    From the dense sample spacing (``resolution``): Poisson sampling puts one
+    density on every component. None where there is none (point clouds,
+    ``sampling="vertices"``): each window then derives its own from its clouds.
+    """
+    from .deviation import default_radius
+
+    return default_radius(resolution) if resolution is not None and resolution > 0 else None
 
 
 def _area_of(levels: list[Level], node: Node) -> float:

@@ -138,13 +138,15 @@ def _run_table(coarse_a, coarse_b, measure: str, seed: int):
     return distance_table(coarse_a, coarse_b, measure=measure, seed=seed)
 
 
-def _run_refinement(clouds, areas, epsilon, method, measure, seed, cache, cloud_ids):
+def _run_refinement(clouds, areas, epsilon, method, measure, seed, cache, cloud_ids, deviation="samples",
+                    meshes=None, mesh_ids=None, radius=None):
     from .cache import Reuse
     from .refinement import refine
 
     inner = Reuse()
     segments = refine(clouds, areas, epsilon, method=method, measure=measure, seed=seed,
-                      cache=cache, cloud_ids=cloud_ids, reuse=inner)
+                      cache=cache, cloud_ids=cloud_ids, reuse=inner, deviation=deviation, meshes=meshes,
+                      mesh_ids=mesh_ids, radius=radius)
     return segments, inner
 
 
@@ -226,6 +228,42 @@ def deviation_decode(entry):
     return entry.values["d"]
 
 
+def motion_encode(motion) -> tuple[dict, dict]:
+    """A window's :class:`~pcsel.deviation.Motion` as a cache entry (every field; None ones left out)."""
+    arrays = dict(targets_f=motion.targets_f, targets_l=motion.targets_l)
+    for name in ("bend_f", "bend_l", "long_f", "long_l"):
+        if getattr(motion, name) is not None:
+            arrays[name] = getattr(motion, name)
+    return arrays, {"reach": None if motion.reach is None else float(motion.reach)}
+
+
+def motion_decode(entry):
+    from .deviation import Motion
+
+    if entry is None:
+        return None
+    a, reach = entry.arrays, entry.values.get("reach")
+    if reach is not None and not isinstance(reach, float):
+        return None
+    return Motion(a["targets_f"], a["targets_l"], a.get("bend_f"), a.get("bend_l"), reach,
+                  a.get("long_f"), a.get("long_l"))
+
+
+def surface_deviation_encode(d) -> tuple[dict, dict]:
+    return {}, {"d": float(d.value), "exact": bool(d.exact)}
+
+
+def surface_deviation_decode(entry):
+    from .deviation import Deviation
+
+    if entry is None:
+        return None
+    d, exact = entry.values.get("d"), entry.values.get("exact")
+    if not isinstance(d, float) or not isinstance(exact, bool) or not d >= 0.0:
+        return None
+    return Deviation(d, exact)
+
+
 def _segments_encode(result) -> tuple[dict, dict]:
     segments, _inner = result
     return {}, dict(segments=[[s.start, s.end, list(s.deviations)] for s in segments])
@@ -255,7 +293,7 @@ STAGES: dict[str, Stage] = {s.name: s for s in (
           code=("pcsel.matching",) + _TRANSPORT, libs=("numpy", "scipy", "ot"),
           task=_run_table, encode=_table_encode, decode=_table_decode),
     Stage("refinement", 1, "segments of one path at one epsilon",
-          code=("pcsel.refinement", "pcsel.interpolation", "pcsel.hausdorff") + _TRANSPORT,
+          code=("pcsel.refinement", "pcsel.interpolation", "pcsel.hausdorff", "pcsel.deviation") + _TRANSPORT,
           libs=("numpy", "scipy", "ot", "open3d"),
           task=_run_refinement, encode=_segments_encode, decode=_segments_decode),
     Stage("plan", 2, "transport plan of one refinement window (f, l); 2: stores the gap bound",
@@ -263,6 +301,13 @@ STAGES: dict[str, Stage] = {s.name: s for s in (
     Stage("deviation", 1, "Hausdorff distance of one node to one interpolate",
           code=("pcsel.hausdorff",), libs=("numpy", "scipy", "open3d"),
           encode=deviation_encode, decode=deviation_decode),
+    Stage("motion", 1, "where both ends' vertices of one refinement window go (surface deviation)",
+          code=("pcsel.deviation",) + _TRANSPORT, libs=("numpy", "scipy", "open3d"),
+          encode=motion_encode, decode=motion_decode),
+    Stage("surface-deviation", 1, "surface deviation of one node from one window's interpolate at t "
+          "(exact, or a lower bound above the epsilon it was tested against)",
+          code=("pcsel.deviation",), libs=("numpy", "scipy", "open3d"),
+          encode=surface_deviation_encode, decode=surface_deviation_decode),
     Stage("baselines", 1, "contour tree and similarity map of the levels (pcsel.baselines)",
           code=("pcsel.baselines", "pcsel.inputs", "pcsel.io", "pcsel.isosurface"),
           libs=("numpy", "scipy", "skimage")),

@@ -33,11 +33,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError, ParameterError
-from .hausdorff import hausdorff
-from .matching import Node
-from .refinement import refine_path
+from .refinement import refine
 from .selection import SegmentRecord, Selection
-from .transport import transport_plan
 
 __all__ = ["SweepPoint", "Sweep", "parse_epsilons", "refine_selection", "sweep", "write_sweep"]
 
@@ -164,32 +161,13 @@ def parse_epsilons(text) -> list[float]:
 
 
 class _Memo:
-    """Plans of windows and deviations of nodes, shared by the epsilons of one sweep."""
+    """What the epsilons of one sweep share, per path: plans, motions and exact deviations."""
 
-    def __init__(self, measure: str, seed: int):
-        self.measure, self.seed = measure, seed
-        self.plans: dict = {}
-        self.devs: dict = {}
-        self.solved = 0
+    def __init__(self):
+        self.paths: dict = {}
 
-    def functions(self, key, clouds):
-        window = [None]
-
-        def plan_fn(f: int, l: int):
-            window[0] = (f, l)
-            k = (key, f, l)
-            if k not in self.plans:
-                self.plans[k] = transport_plan(clouds[f], clouds[l], measure=self.measure, seed=self.seed)
-                self.solved += 1
-            return self.plans[k]
-
-        def deviation_fn(o: int, pts: np.ndarray) -> float:
-            k = (key, window[0], o)
-            if k not in self.devs:
-                self.devs[k] = float(hausdorff(clouds[o], pts))
-            return self.devs[k]
-
-        return plan_fn, deviation_fn
+    def of(self, path) -> dict:
+        return self.paths.setdefault(tuple(path), {})
 
 
 def refine_selection(sel: Selection, epsilon: float, *, memo: _Memo | None = None) -> Selection:
@@ -213,14 +191,23 @@ def refine_selection(sel: Selection, epsilon: float, *, memo: _Memo | None = Non
     unit = float(p.get("epsilon_unit", 1.0))
     eps_world = float(epsilon) * unit
     method, measure, seed = p.get("refinement", "greedy"), p.get("measure", "uniform"), int(p.get("seed", 0))
-    memo = memo or _Memo(measure, seed)
+    deviation = p.get("deviation", "samples")  # results written before the surface deviation used samples
+    memo = memo or _Memo()
     area = {c.node: c.area for c in sel.components}
+    radius = None
+    if deviation == "surface":
+        from .pipeline import deviation_radius
+
+        if not sel.surfaces:
+            raise InputError("refine_selection: the selection has no surfaces (surfaces.zarr missing?); "
+                             "the surface deviation needs them.")
+        radius = deviation_radius(p.get("resolution"))
     segments = []
     for k, path in enumerate(sel.paths):
         clouds = [sel.dense[n] for n in path]
-        plan_fn, deviation_fn = memo.functions(tuple(path), clouds)
-        segs = refine_path(clouds, [area[n] for n in path], eps_world, method=method,
-                           plan_fn=plan_fn, deviation_fn=deviation_fn)
+        meshes = [sel.surfaces[n] for n in path] if deviation == "surface" else None
+        segs = refine(clouds, [area[n] for n in path], eps_world, method=method, measure=measure, seed=seed,
+                      deviation=deviation, meshes=meshes, radius=radius, memo=memo.of(path))
         for s in segs:
             segments.append(SegmentRecord(k, tuple(path[s.start: s.end + 1]), s.deviations))
     reps = sorted({s.nodes[0] for s in segments} | {s.nodes[-1] for s in segments})
@@ -261,7 +248,7 @@ def sweep(source, epsilons, *, progress=None, **select_kwargs) -> Sweep:
         from .pipeline import select
 
         base = select(source, epsilon=eps[0], progress=progress, **select_kwargs)
-    memo = _Memo(base.parameters.get("measure", "uniform"), int(base.parameters.get("seed", 0)))
+    memo = _Memo()
     points: list[SweepPoint] = []
     selections: dict = {}
     best: tuple[float, Selection] | None = None

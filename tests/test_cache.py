@@ -78,9 +78,19 @@ def test_new_epsilon_reruns_only_refinement(blob, tmp_path):
     for stage in ("levels", "clouds", "table"):
         assert r.computed[stage] == 0 and r.reused[stage] > 0, stage
     assert r.computed["refinement"] >= 1
-    # windows seen before are not solved again: at least the first window of every long path
-    assert r.reused["plan"] >= 1
+    # windows seen before are not solved again: at least the first window of every long path (the
+    # surface deviation reuses the window's motion, and needs its plan only to compute a new one)
+    assert r.reused["motion"] >= 1 and r.reused["surface-deviation"] >= 1
+    assert r.computed["plan"] == r.computed["motion"]
     assert_same(sel, pcsel.select(blob, epsilon=0.4, **KW))
+
+
+def test_new_epsilon_reuses_plans_with_the_samples_deviation(blob, tmp_path):
+    run(blob, tmp_path / "c", epsilon=1.0, deviation="samples")
+    sel, r = run(blob, tmp_path / "c", epsilon=0.4, deviation="samples")
+    assert r.computed["refinement"] >= 1 and r.reused["plan"] >= 1 and r.reused["deviation"] >= 1
+    assert r.total("motion") == 0
+    assert_same(sel, pcsel.select(blob, epsilon=0.4, deviation="samples", **KW))
 
 
 def test_coarse_density_does_not_rerun_marching_cubes(blob, tmp_path):
@@ -338,23 +348,27 @@ def test_cli_cache_options_and_commands(tmp_path, blob):
 
     from pcsel.cli import app
 
+    from .conftest import invoke_twice
+
     runner = CliRunner()
     np.save(tmp_path / "blob.npy", blob)
     root = tmp_path / "c"
     args = ["select", str(tmp_path / "blob.npy"), "--epsilon", "1", "--levels", "6", "--coarse-points", "48",
             "--dense-points", "256", "--jobs", "1", "-q", "--overwrite", "--cache", str(root)]
-    r = runner.invoke(app, args + ["--out", str(tmp_path / "r1")])
+    r = invoke_twice(runner, args + ["--out", str(tmp_path / "r1")])  # cold, then warm from root
     assert r.exit_code == 0, r.output
-    assert f"cache {root}: reused levels 0/6" in r.output
-    r = runner.invoke(app, args + ["--out", str(tmp_path / "r2"), "--epsilon", "0.5"])
+    assert f"cache {root}: reused levels 0/6" in r.cold.output
+    assert f"cache {root}: reused levels 6/6, clouds 12/12, table 5/5" in r.output
+    r = invoke_twice(runner, args + ["--out", str(tmp_path / "r2"), "--epsilon", "0.5"])
     assert r.exit_code == 0, r.output
+    assert "reused levels 6/6, clouds 12/12, table 5/5" in r.cold.output
     assert "reused levels 6/6, clouds 12/12, table 5/5" in r.output
     r = runner.invoke(app, ["cache", "info", "--cache", str(root)])
     assert r.exit_code == 0 and "levels" in r.output and " 6 entries" in r.output
     r = runner.invoke(app, args[:-2] + ["--no-cache", "--out", str(tmp_path / "r3")])
     assert r.exit_code == 0 and "cache: off" in r.output
-    r = runner.invoke(app, args + ["--jobs", "0", "--out", str(tmp_path / "r4")])
-    assert r.exit_code == 1 and "--jobs must be an integer >= 1" in r.output
+    r = invoke_twice(runner, args + ["--jobs", "0", "--out", str(tmp_path / "r4")])
+    assert r.exit_code == 1 and "'jobs' parameter of select must be an integer >= 1" in r.output
     r = runner.invoke(app, ["cache", "clear", "--cache", str(root), "--older-than", "1h"])
     assert r.exit_code == 0 and "removed 0 entries" in r.output
     r = runner.invoke(app, ["cache", "clear", "--cache", str(root), "--older-than", "soon"])
@@ -424,7 +438,7 @@ def test_notes_of_file_levels_survive_cache_and_processes(tmp_path):
 
 def test_cached_sparse_plan_keeps_its_certificate(tmp_path):
     """A plan read back from the cache carries the solver, the certificate and the gap bound."""
-    from pcsel.pipeline import _plan_decode, _plan_encode
+    from pcsel.stages import plan_decode as _plan_decode, plan_encode as _plan_encode
     from pcsel.transport import transport_plan
 
     rng = np.random.default_rng(3)

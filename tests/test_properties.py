@@ -27,9 +27,8 @@ from hypothesis import strategies as st
 
 import pcsel
 from pcsel import PcselError
-from pcsel.hausdorff import hausdorff
-from pcsel.interpolation import interpolate, interpolation_parameter
-from pcsel.transport import transport_plan
+
+from .guarantee import segment_deviations
 
 settings.register_profile("pcsel-ci", max_examples=8, deadline=None, derandomize=True,
                           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
@@ -94,19 +93,15 @@ def cloud_levels(draw):
 def check_epsilon_guarantee(sel) -> int:
     """Recompute every interior node's deviation; all must be <= epsilon_world. Returns #checked."""
     eps = sel.parameters["epsilon_world"]
-    measure, seed = sel.parameters["measure"], sel.parameters["seed"]
     area = {c.node: c.area for c in sel.components}
     checked = 0
     for seg in sel.segments:
         nodes = seg.nodes
-        f, l = nodes[0], nodes[-1]
         assert len(seg.deviations) == max(len(nodes) - 2, 0)
         if len(nodes) < 3:
             continue
-        plan = transport_plan(sel.dense[f], sel.dense[l], measure=measure, seed=seed)
-        for j, o in enumerate(nodes[1:-1], start=1):
-            t = interpolation_parameter(area[f], area[o], area[l], j / (len(nodes) - 1))
-            d = hausdorff(sel.dense[o], interpolate(sel.dense[f], sel.dense[l], plan, t))
+        for j, d in enumerate(segment_deviations(sel, seg), start=1):
+            o = nodes[j]
             assert d <= eps * (1 + 1e-9) + 1e-12, (seg, o, d, eps)
             assert d == pytest.approx(seg.deviations[j - 1], rel=1e-6, abs=1e-9)
             checked += 1
@@ -131,10 +126,10 @@ def run_or_documented_error(source, **kw):
 @settings(PROFILE)
 @given(vol=volumes(), levels=st.integers(1, 5), epsilon=st.floats(0.05, 6),
        refinement=st.sampled_from(["greedy", "split"]), measure=st.sampled_from(["uniform", "integer"]),
-       seed=st.integers(0, 2**31 - 1))
-def test_random_volumes_hold_the_epsilon_guarantee(vol, levels, epsilon, refinement, measure, seed):
+       seed=st.integers(0, 2**31 - 1), deviation=st.sampled_from(["surface", "samples"]))
+def test_random_volumes_hold_the_epsilon_guarantee(vol, levels, epsilon, refinement, measure, seed, deviation):
     sel = run_or_documented_error(vol, levels=levels, epsilon=epsilon, refinement=refinement, measure=measure,
-                                  seed=seed, **SMALL)
+                                  seed=seed, deviation=deviation, **SMALL)
     if sel is not None:
         check_epsilon_guarantee(sel)
         assert len(sel.levels) == levels
@@ -144,9 +139,10 @@ def test_random_volumes_hold_the_epsilon_guarantee(vol, levels, epsilon, refinem
 
 @settings(PROFILE)
 @given(levels=cloud_levels(), epsilon=st.floats(1e-6, 3), refinement=st.sampled_from(["greedy", "split"]),
-       sampling=st.sampled_from(["poisson", "vertices"]))
-def test_random_clouds_hold_the_epsilon_guarantee(levels, epsilon, refinement, sampling):
-    sel = run_or_documented_error(levels, epsilon=epsilon, refinement=refinement, sampling=sampling, **SMALL)
+       sampling=st.sampled_from(["poisson", "vertices"]), deviation=st.sampled_from(["surface", "samples"]))
+def test_random_clouds_hold_the_epsilon_guarantee(levels, epsilon, refinement, sampling, deviation):
+    sel = run_or_documented_error(levels, epsilon=epsilon, refinement=refinement, sampling=sampling,
+                                  deviation=deviation, **SMALL)
     if sel is not None:
         check_epsilon_guarantee(sel)
         assert [lv["components"] for lv in sel.levels] == [len(lv) for lv in levels]

@@ -28,7 +28,8 @@ def test_linearly_growing_sphere_selects_only_its_ends():
 
 
 def test_tiny_epsilon_keeps_everything_and_says_why():
-    sel = pcsel.select(sphere_field(32), epsilon=0.2, isovalues=SPHERE_ISO, **FAST)
+    """The samples deviation's floor is the sample spacing: below it everything is kept, with a note."""
+    sel = pcsel.select(sphere_field(32), epsilon=0.2, isovalues=SPHERE_ISO, deviation="samples", **FAST)
     assert len(sel.representatives) == 8
     assert any("resolution" in n for n in sel.notes)
 
@@ -205,7 +206,8 @@ def test_in_memory_levels_and_vertices_sampling():
     u = rng.normal(size=(200, 3))
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     levels = [u * r for r in (1, 2, 3, 4)]
-    sel = pcsel.select(levels, epsilon=1e-6, sampling="vertices")
+    # the samples deviation: the plan between scaled copies pairs each point with its own copy
+    sel = pcsel.select(levels, epsilon=1e-6, sampling="vertices", deviation="samples")
     assert sel.representatives == [(0, 0), (3, 0)]
     assert all(np.array_equal(sel.dense[(i, 0)], levels[i]) for i in range(4))
 

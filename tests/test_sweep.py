@@ -22,7 +22,7 @@ def _salient_level(sel, n):
 @pytest.fixture(scope="module")
 def small_sphere_sweep():
     vol = datasets.distorted_sphere(32)
-    return sweep_mod.sweep(vol, "1:3:5", levels=12, coarse_points=64, dense_points=1024, jobs=1)
+    return sweep_mod.sweep(vol, "0.25,1,1.5,2,3", levels=12, coarse_points=64, dense_points=1024, jobs=1)
 
 
 def test_parse_epsilons():
@@ -59,7 +59,7 @@ def test_refinement_only_rerun_matches_a_fresh_select(small_sphere_sweep):
 def test_sweep_from_a_results_folder(tmp_path, small_sphere_sweep):
     sw = small_sphere_sweep
     sw.selection.save(tmp_path / "res")
-    again = sweep_mod.sweep(tmp_path / "res", "1:3:5")
+    again = sweep_mod.sweep(tmp_path / "res", "0.25,1,1.5,2,3")
     assert again.counts == sw.counts
     with pytest.raises(ParameterError, match="results folder"):
         sweep_mod.sweep(tmp_path / "res", "1,2", levels=4)
@@ -105,20 +105,40 @@ def test_cli_select_method_and_sweep(tmp_path):
 
     from pcsel.cli import app
 
+    from .conftest import invoke_twice
+
     runner = CliRunner()
-    res = runner.invoke(app, ["select", "distorted-sphere", "--epsilon", "2", "--levels", "6", "--method",
-                              "contour-tree", "--coarse-points", "32", "--dense-points", "256", "--no-cache",
-                              "--jobs", "1", "-q", "--out", str(tmp_path / "res")])
+    res = invoke_twice(runner, ["select", "distorted-sphere", "--epsilon", "2", "--levels", "6", "--method",
+                                "contour-tree", "--coarse-points", "32", "--dense-points", "256",
+                                "--jobs", "1", "-q", "--out", str(tmp_path / "res")])
     assert res.exit_code == 0, res.output
     sel = pcsel.Selection.load(tmp_path / "res")
     assert sel.representatives == [(0, 0), (5, 0)] and "pcsel" in sel.baselines
-    res = runner.invoke(app, ["sweep", str(tmp_path / "res"), "--epsilon", "2:4:3", "-q",
-                              "--out", str(tmp_path / "sw")])
+    res = invoke_twice(runner, ["sweep", str(tmp_path / "res"), "--epsilon", "2:4:3", "-q",
+                                "--out", str(tmp_path / "sw")])
     assert res.exit_code == 0, res.output
     rows = list(csv.DictReader(open(tmp_path / "sw" / "sweep.csv")))
     assert [float(r["epsilon"]) for r in rows] == [2.0, 3.0, 4.0]
     assert int(rows[0]["representatives"]) == len(sel.baselines["pcsel"])  # pcsel's, not the baseline's
-    res = runner.invoke(app, ["sweep", str(tmp_path / "res"), "--levels", "3", "--out", str(tmp_path / "x")])
+    res = invoke_twice(runner, ["sweep", str(tmp_path / "res"), "--levels", "3", "--out", str(tmp_path / "x")])
     assert res.exit_code == 1 and "results folder" in res.output
     res = runner.invoke(app, ["datasets", "list"])
     assert "bucky-ball" in res.output and "value_range" in res.output
+
+
+def test_cli_sweep_of_an_input_twice(tmp_path):
+    """`pcsel sweep distorted-sphere --levels 16` run twice in one folder (the issue): all stages run once
+    with the default cache on, then again from the cache -- same sweep (smaller here: 6 levels)."""
+    from typer.testing import CliRunner
+
+    from .conftest import invoke_twice
+
+    runner = CliRunner()
+    out = tmp_path / "sw"
+    res = invoke_twice(runner, ["sweep", "distorted-sphere", "--levels", "6", "--dense-points", "256",
+                                "--epsilon", "1:3:3", "--jobs", "1", "-q", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    rows = list(csv.DictReader(open(out / "sweep.csv")))
+    assert [float(r["epsilon"]) for r in rows] == [1.0, 2.0, 3.0]
+    counts = [int(r["representatives"]) for r in rows]
+    assert all(b <= a for a, b in zip(counts, counts[1:]))

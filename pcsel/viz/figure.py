@@ -95,7 +95,8 @@ def write_figure(sel, path, *, cache_dir=None, cache=None, thumbnails: dict | No
     ax.set_axis_off()
     p = sel.parameters
     ax.set_title(title or f"{p.get('source', 'selection')}: {len(reps)} representatives of "
-                 f"{len(sel.components)} components, \u03b5 = {p.get('epsilon'):g}", fontsize=11)
+                 f"{len(sel.components)} components, \u03b5 = {p.get('epsilon'):g}, "
+                 f"{p.get('deviation', 'samples')} deviation", fontsize=11)
 
     # -- each representative on its own
     path_of = {tuple(n): k for k, q in enumerate(sel.paths) for n in q}

@@ -61,6 +61,13 @@ def node_deviations(sel) -> dict:
     return out
 
 
+def deviation_text(parameters: dict) -> str:
+    """How the run measured deviations, in words (``parameters.deviation``; older results: samples)."""
+    if parameters.get("deviation", "samples") == "surface":
+        return "surface deviation (advected end meshes vs the node's mesh)"
+    return "sample deviation (Hausdorff of the dense clouds)"
+
+
 def report_data(sel, thumbnails: dict, *, title: str | None = None) -> dict:
     """Everything the page shows, as JSON-ready data (images as data URIs)."""
     layout = graph_layout(sel)
@@ -100,12 +107,13 @@ def report_data(sel, thumbnails: dict, *, title: str | None = None) -> dict:
     stats = (f"{len(sel.levels)} levels, {len(sel.components)} components, {len(sel.paths)} paths, "
              f"{len(sel.representatives)} representatives, \u03b5 = {eps:g}"
              + (f" cells = {p['epsilon_world']:.4g}" if p.get("epsilon_unit", 1) != 1 else "")
+             + f", {deviation_text(p)}"
              + (f"; representatives of {p['method']} (pcsel's are the baseline 'pcsel')"
                 if p.get("method", "pcsel") != "pcsel" else ""))
     return dict(
         title=title or f"pcsel: {p.get('source', 'selection')}",
         stats=stats,
-        epsilon=eps, epsilon_world=float(p.get("epsilon_world", eps)),
+        epsilon=eps, epsilon_world=float(p.get("epsilon_world", eps)), deviation=deviation_text(p),
         levels=[dict(index=lv["index"], value=lv["value"]) for lv in sel.levels],
         nodes=nodes,
         edges=[dict(source=_id(e.source), target=_id(e.target), distance=float(e.distance),

@@ -129,9 +129,11 @@ from scipy.spatial import cKDTree
 
 from .transport import TransportPlan
 
-__all__ = ["Deviation", "Motion", "Surface", "Surfaces", "default_radius", "window_motion",
-           "surface_deviation", "closest_on_triangles", "MEDIAN_NEIGHBOURS", "IDW_POINTS", "GROUP_EDGES", "PHONG"]
+__all__ = ["Deviation", "Motion", "CloudMotion", "Probe", "cloud_motion", "window_probe", "probe_bound",
+           "Surface", "Surfaces", "default_radius", "window_motion", "surface_deviation", "closest_on_triangles", "MEDIAN_NEIGHBOURS", "IDW_POINTS", "GROUP_EDGES", "PHONG"]
 
+#: Every ``PROBE_STRIDE``-th vertex of a window's ends is probed before its full motion (:class:`Probe`).
+PROBE_STRIDE = 16
 #: Dense points (at the dense density) that the default median radius holds.
 MEDIAN_NEIGHBOURS = 32
 #: Cloud points whose displacements are blended onto a mesh vertex (inverse-distance weights).
@@ -767,7 +769,8 @@ def _cloud_array(X, name: str) -> np.ndarray:
     return np.ascontiguousarray(X)
 
 
-def window_motion(mesh_f, mesh_l, A, B, plan: TransportPlan, *, radius: float) -> Motion:
+def window_motion(mesh_f, mesh_l, A, B, plan: TransportPlan, *, radius: float,
+                  clouds: CloudMotion | None = None) -> Motion:
     """Targets of both ends' vertices on the other end (steps 1-4 of the module docstring).
 
     Parameters
@@ -784,6 +787,8 @@ def window_motion(mesh_f, mesh_l, A, B, plan: TransportPlan, *, radius: float) -
     radius : float
         Median radius in world units (:func:`default_radius` of the dense
         sample spacing).
+    clouds : CloudMotion, optional
+        :func:`cloud_motion` of the same window, when already computed (for a :func:`window_probe`).
 
     Returns
     -------
@@ -798,28 +803,145 @@ def window_motion(mesh_f, mesh_l, A, B, plan: TransportPlan, *, radius: float) -
     if plan.n != A.shape[0] or plan.m != B.shape[0]:
         raise ValueError(f"the plan is between {plan.n} and {plan.m} points, A and B have "
                          f"{A.shape[0]} and {B.shape[0]}")
-    da, db = _barycentric(A, B, plan)
-    da = _median_smooth(A, da, radius, cKDTree(A))
-    db = _median_smooth(B, db, radius, cKDTree(B))
-    if sf.is_cloud or sl.is_cloud:  # clouds: no normals to agree on, nearest point of the other cloud
+    cm = clouds if clouds is not None else CloudMotion(sf, sl, A, B, plan, radius=radius)
+    (step_a, ok_a), (step_b, ok_b) = cm.forward(), cm.backward()
+    if cm.clouds:  # clouds: no normals to agree on, nearest point of the other cloud
         cf, cl = _CloudView(sf), _CloudView(sl)
-        sa, sb = cl.nearest(A + da) - A, cf.nearest(B + db) - B
-        every_a, every_b = np.ones(A.shape[0], bool), np.ones(B.shape[0], bool)
-        return Motion(cl.nearest(sf.vertices + _vertex_displacements(A, sa, every_a, sf.vertices)),
-                      cf.nearest(sl.vertices + _vertex_displacements(B, sb, every_b, sl.vertices)))
-    # the dense clouds are snapped first (few points), so that the vertices start close to the other end
-    ta, _, bad_a, sign = _snap_points(A, sf.closest(A)[1], da, sl)
-    tb, _, bad_b, _ = _snap_points(B, sl.closest(B)[1], db, sf, sign)
-    disp_f = _vertex_displacements(A, ta - A, ~bad_a, sf.vertices)
-    disp_l = _vertex_displacements(B, tb - B, ~bad_b, sl.vertices)
-    target_f, nf = _snap(sf, disp_f, sl, sign)
-    target_l, nl = _snap(sl, disp_l, sf, sign)
+        return Motion(cl.nearest(sf.vertices + _vertex_displacements(A, step_a, ok_a, sf.vertices)),
+                      cf.nearest(sl.vertices + _vertex_displacements(B, step_b, ok_b, sl.vertices)))
+    disp_f = _vertex_displacements(A, step_a, ok_a, sf.vertices)
+    disp_l = _vertex_displacements(B, step_b, ok_b, sl.vertices)
+    target_f, nf = _snap(sf, disp_f, sl, cm.sign)
+    target_l, nl = _snap(sl, disp_l, sf, cm.sign)
     bend_f = _bend(sf.vertices, sf.vertex_normals, target_f, nf) if PHONG else None
     bend_l = _bend(sl.vertices, sl.vertex_normals, target_l, nl) if PHONG else None
     Bf, Bl = _edge_bounds(sf, target_f, bend_f), _edge_bounds(sl, target_l, bend_l)
     reach = _reach(sf, sl)
     return Motion(target_f, target_l, bend_f, bend_l, reach, np.flatnonzero(Bf > reach),
                   np.flatnonzero(Bl > reach))
+
+
+class CloudMotion:
+    """Where a window's dense clouds go (steps 2-4 on the clouds), computed one direction at a time.
+
+    What :func:`window_motion` and :func:`window_probe` extend to the mesh
+    vertices. :meth:`forward` moves ``A`` (on ``c_f``) onto ``c_l`` and decides
+    whether the two ends face the same way (``sign``); :meth:`backward` moves
+    ``B`` onto ``c_f``. Each is computed on first use, so a window rejected by
+    its forward probe never computes the backward direction.
+
+    Parameters
+    ----------
+    mesh_f, mesh_l, A, B, plan, radius
+        As :func:`window_motion`.
+    normals_a, normals_b : (n, 3), (m, 3) float64 ndarray, optional
+        Normal of the triangle under every point of ``A`` on ``c_f`` (of ``B``
+        on ``c_l``): a property of a node and its cloud, so a caller can keep
+        it across windows (:meth:`Surface.closest`); computed here when not given.
+    """
+
+    def __init__(self, mesh_f, mesh_l, A, B, plan: TransportPlan, *, radius: float,
+                 normals_a: np.ndarray | None = None, normals_b: np.ndarray | None = None) -> None:
+        self.sf, self.sl = _as_surface(mesh_f), _as_surface(mesh_l)
+        self.A, self.B = _cloud_array(A, "A"), _cloud_array(B, "B")
+        self.plan, self.radius = plan, float(radius)
+        self._normals = [normals_a, normals_b]
+        self._bary: tuple | None = None
+        self._steps: list = [None, None]
+        self.clouds = self.sf.is_cloud or self.sl.is_cloud
+        self.sign: float | None = None
+
+    def _displacement(self, side: int) -> np.ndarray:
+        if self._bary is None:
+            self._bary = _barycentric(self.A, self.B, self.plan)
+        P = self.A if side == 0 else self.B
+        return _median_smooth(P, self._bary[side], self.radius, cKDTree(P))
+
+    def _step(self, side: int) -> tuple[np.ndarray, np.ndarray]:
+        if self._steps[side] is None:
+            if side == 1 and not self.clouds:
+                self._step(0)  # the sign comes from the forward direction
+            P, src, dst = (self.A, self.sf, self.sl) if side == 0 else (self.B, self.sl, self.sf)
+            d = self._displacement(side)
+            if self.clouds:  # clouds: no normals to agree on, nearest point of the other cloud
+                step, ok = _CloudView(dst).nearest(P + d) - P, np.ones(P.shape[0], bool)
+            else:
+                normals = self._normals[side]
+                if normals is None:
+                    normals = src.closest(P)[1]
+                target, _, bad, sign = _snap_points(P, normals, d, dst, self.sign)
+                self.sign = sign
+                step, ok = target - P, ~bad
+            self._steps[side] = (step, ok)
+        return self._steps[side]
+
+    def forward(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(step_a, ok_a)``: displacement of every point of ``A`` onto ``c_l``, and which faced the right way."""
+        return self._step(0)
+
+    def backward(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(step_b, ok_b)``: displacement of every point of ``B`` onto ``c_f``."""
+        return self._step(1)
+
+
+def cloud_motion(mesh_f, mesh_l, A, B, plan: TransportPlan, *, radius: float, **normals) -> CloudMotion:
+    """The :class:`CloudMotion` of a window (nothing computed until asked)."""
+    return CloudMotion(mesh_f, mesh_l, A, B, plan, radius=radius, **normals)
+
+
+@dataclass(frozen=True, eq=False)
+class Probe:
+    """Exact targets of a strided subset of one end's vertices: a lower bound before the full motion.
+
+    Every probed vertex goes exactly where :func:`window_motion` sends it (the
+    per-vertex steps: displacement, snap, bend); vertices whose snap needs
+    their neighbours are left out. The advected probe points are therefore a
+    subset of the advected vertices, and their largest distance to a node's
+    mesh is a lower bound of the interpolate -> node distance, so of the
+    deviation (:func:`probe_bound`).
+
+    Attributes
+    ----------
+    positions, targets : (P, 3) float64 ndarray
+        The probed vertices, and where they are at the other end.
+    bend : (P, 3) float64 ndarray or None
+    forward : bool
+        True for ``c_f``'s vertices (at ``t``: ``s = t``), False for ``c_l``'s (``s = 1 - t``).
+    """
+
+    positions: np.ndarray
+    targets: np.ndarray
+    bend: np.ndarray | None
+    forward: bool
+
+    def points(self, t: float) -> np.ndarray:
+        """(P, 3) float64: the probe points advected to ``t``."""
+        t = float(t)
+        return _advect(self.positions, self.targets, self.bend, t if self.forward else 1.0 - t)
+
+
+def window_probe(clouds: CloudMotion, *, forward: bool = True, stride: int | None = None) -> Probe | None:
+    """The :class:`Probe` of every ``stride``-th vertex of one end (None for clouds: nothing to save)."""
+    if clouds.clouds:
+        return None
+    stride = PROBE_STRIDE if stride is None else int(stride)
+    src, dst, P = (clouds.sf, clouds.sl, clouds.A) if forward else (clouds.sl, clouds.sf, clouds.B)
+    step, ok = clouds.forward() if forward else clouds.backward()
+    idx = np.arange(0, src.vertices.shape[0], stride)
+    v, vn = src.vertices[idx], src.vertex_normals[idx]
+    disp = _vertex_displacements(P, step, ok, v)
+    target, n, bad, _ = _snap_points(v, vn, disp, dst, clouds.sign)
+    keep = ~bad
+    bend = _bend(v[keep], vn[keep], target[keep], n[keep]) if PHONG else None
+    return Probe(v[keep], target[keep], bend, forward)
+
+
+def probe_bound(surfaces, o: int, probe: Probe, t: float) -> float:
+    """A lower bound of :func:`surface_deviation` of node ``o`` at ``t`` from one :class:`Probe`."""
+    if not isinstance(surfaces, Surfaces):
+        surfaces = Surfaces(surfaces)
+    pts = probe.points(t)
+    return float(surfaces[o].distances(pts).max()) if pts.shape[0] else 0.0
 
 
 def _longest_edges(P: np.ndarray, T: np.ndarray) -> np.ndarray:

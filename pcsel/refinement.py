@@ -228,8 +228,8 @@ def refine(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: float,
     use_cache = cache is not None and cloud_ids is not None and all(cloud_ids)
     memo = {} if memo is None else memo
 
-    def memoized(stage: str, key, compute):
-        got = STAGES[stage].decode(cache.load(stage, key)) if key is not None else None
+    def memoized(stage: str, key, compute, load: bool = True):
+        got = STAGES[stage].decode(cache.load(stage, key)) if key is not None and load else None
         if got is not None:
             reuse.add(stage, reused=1)
             return got
@@ -265,7 +265,8 @@ def refine(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: float,
     if deviation != "surface":
         raise ParameterError(f"The 'deviation' parameter of refine must be 'samples' or 'surface'. "
                              f"Got {deviation!r} instead.")
-    from .deviation import Surfaces, surface_deviation, window_motion
+    from .deviation import (CloudMotion, Deviation, Surfaces, probe_bound, surface_deviation, window_motion,
+                            window_probe)
 
     if meshes is None:
         raise ParameterError("The 'surface' deviation of refine needs the path's 'meshes'.")
@@ -278,13 +279,55 @@ def refine(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: float,
         return stage_key("motion", plan=plan_key(f, l), f=mesh_ids[f], l=mesh_ids[l],
                          radius=None if radius is None else float(radius)) if keyed else None
 
+    def normals_of(o: int):
+        """Normal under every point of node ``o``'s dense cloud on its own mesh (kept across windows)."""
+        if ("normals", o) not in memo:
+            memo[("normals", o)] = None if surfaces[o].is_cloud else surfaces[o].closest(clouds[o])[1]
+        return memo[("normals", o)]
+
+    def cloud_motion_fn(f: int, l: int):
+        if ("clouds", f, l) not in memo:
+            memo[("clouds", f, l)] = CloudMotion(surfaces[f], surfaces[l], clouds[f], clouds[l], plan_fn(f, l),
+                                                 radius=window_radius(radius, clouds[f], clouds[l]),
+                                                 normals_a=normals_of(f), normals_b=normals_of(l))
+        return memo[("clouds", f, l)]
+
+    def known_motion(f: int, l: int):
+        """The window's motion when this run has it or the cache keeps it (counted as reused), else None."""
+        if ("motion", f, l) not in memo and keyed:
+            got = STAGES["motion"].decode(cache.load("motion", motion_key(f, l)))
+            if got is not None:
+                reuse.add("motion", reused=1)
+                memo[("motion", f, l)] = got
+        return memo.get(("motion", f, l))
+
     def motion_fn(f: int, l: int):
-        if ("motion", f, l) not in memo:
+        if known_motion(f, l) is None:
             memo[("motion", f, l)] = memoized(
                 "motion", motion_key(f, l),
                 lambda: window_motion(surfaces[f], surfaces[l], clouds[f], clouds[l], plan_fn(f, l),
-                                      radius=window_radius(radius, clouds[f], clouds[l])))
+                                      radius=window_radius(radius, clouds[f], clouds[l]),
+                                      clouds=cloud_motion_fn(f, l)), load=False)
         return memo[("motion", f, l)]
+
+    def probe_fn(f: int, l: int, forward: bool):
+        if ("probe", f, l, forward) not in memo:
+            memo[("probe", f, l, forward)] = window_probe(cloud_motion_fn(f, l), forward=forward)
+        return memo[("probe", f, l, forward)]
+
+    def deviation_of(f: int, l: int, o: int, t: float, bound) -> Deviation:
+        """The deviation, first bounded from below by the window's probes while its motion is unknown
+        (the forward probe first: a window it rejects never moves its last end)."""
+        if bound is not None and known_motion(f, l) is None:
+            lb = 0.0
+            for forward in (True, False):
+                probe = probe_fn(f, l, forward)
+                if probe is None:
+                    break
+                lb = max(lb, probe_bound(surfaces, o, probe, t))
+                if lb > bound:  # a subset of the advected vertices is already too far: decided
+                    return Deviation(lb, False)
+        return surface_deviation(surfaces, o, f, l, motion_fn(f, l), t, bound=bound)
 
     def window_deviation(f: int, l: int, o: int, t: float, bound) -> float:
         exact_key = ("surface", f, l, o, t)
@@ -299,7 +342,7 @@ def refine(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: float,
         if got is not None:
             reuse.add("surface-deviation", reused=1)
         else:
-            got = surface_deviation(surfaces, o, f, l, motion_fn(f, l), t, bound=bound)
+            got = deviation_of(f, l, o, t, bound)
             _cache.COMPUTED["surface-deviation"] += 1
             reuse.add("surface-deviation", computed=1)
             if keyed:

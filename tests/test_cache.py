@@ -78,10 +78,10 @@ def test_new_epsilon_reruns_only_refinement(blob, tmp_path):
     for stage in ("levels", "clouds", "table"):
         assert r.computed[stage] == 0 and r.reused[stage] > 0, stage
     assert r.computed["refinement"] >= 1
-    # windows seen before are not solved again: at least the first window of every long path (the
-    # surface deviation reuses the window's motion, and needs its plan only to compute a new one)
-    assert r.reused["motion"] >= 1 and r.reused["surface-deviation"] >= 1
-    assert r.computed["plan"] == r.computed["motion"]
+    # windows seen before are not solved again: at least the first window of every long path keeps
+    # its deviations (the surface deviation needs a window's plan only for what it has not seen)
+    assert r.reused["surface-deviation"] >= 1
+    assert r.computed["plan"] < r.total("surface-deviation")
     assert_same(sel, pcsel.select(blob, epsilon=0.4, **KW))
 
 

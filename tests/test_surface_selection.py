@@ -94,13 +94,15 @@ def test_cache_gives_identical_results_and_a_new_epsilon_recomputes_only_new_win
     assert warm.to_dict() == plain.to_dict()
     assert _cache.COMPUTED["refinement"] == 0 and _cache.COMPUTED["motion"] == 0
     # a new epsilon: the refinement runs again, reusing every window it has seen
-    _cache.COMPUTED.clear()
     reuse = _cache.Reuse()
     other = pcsel.select("distorted-sphere", epsilon=2.0, cache=tmp_path / "c", reuse=reuse, **kw)
-    assert other.to_dict() == pcsel.select("distorted-sphere", epsilon=2.0, **kw).to_dict()
-    assert reuse.reused["motion"] > 0 and reuse.reused["surface-deviation"] > 0
-    # a window's plan is solved only for a motion not seen before (a seen motion needs no plan)
-    assert reuse.computed["plan"] == reuse.computed["motion"] < reuse.total("motion")
+    fresh = _cache.Reuse()
+    alone = pcsel.select("distorted-sphere", epsilon=2.0, cache=tmp_path / "fresh", reuse=fresh, **kw)
+    assert other.to_dict() == alone.to_dict()
+    assert reuse.reused["surface-deviation"] > 0
+    # windows seen under epsilon 1 solve nothing again: fewer plans and deviations than a cold run
+    assert reuse.computed["plan"] < fresh.computed["plan"]
+    assert reuse.computed["surface-deviation"] < fresh.computed["surface-deviation"]
 
 
 def test_samples_deviation_is_the_papers_reading_and_recorded():

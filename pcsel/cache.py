@@ -24,15 +24,18 @@ Layout of a cache::
     <root>/<stage>/<kk>/<key>.zarr/   the entry's arrays, if any (ragged data in CSR layout)
 
 An entry with only scalars (a deviation, a path's segments) is its manifest.
-The manifest holds the entry's small values and a BLAKE2 checksum of every
-array. Publishing is atomic: on a local folder the arrays are written to a
-temporary folder renamed into place, then the manifest is written to a
-temporary file renamed into place; on an fsspec URL the manifest is uploaded
-last. A reader trusts an entry only when its manifest parses and every
-array's checksum matches: a corrupted or truncated entry is dropped with a
-:class:`CacheWarning` and recomputed -- never a crash, never a wrong result.
-Concurrent writers of one key write identical bytes (every stage is
-deterministic), so the first rename wins and the others are discarded.
+The manifest holds the entry's small values, a BLAKE2 checksum of every
+array, and a BLAKE2 checksum of itself (:func:`manifest_checksum`: stage,
+key, version, values and array specs). Publishing is atomic: on a local
+folder the arrays are written to a temporary folder renamed into place, then
+the manifest is written to a temporary file renamed into place; on an fsspec
+URL the manifest is uploaded last. A reader trusts an entry only when its
+manifest parses, matches its own checksum, its values are an object of
+finite numbers and every array's checksum matches: a corrupted or truncated
+entry is dropped with a :class:`CacheWarning` and recomputed -- never a
+crash, never a wrong result. Concurrent writers of one key write identical
+bytes (every stage is deterministic), so the first rename wins and the
+others are discarded.
 
 Typical use::
 
@@ -46,6 +49,7 @@ from __future__ import annotations
 import hashlib
 import inspect
 import json
+import math
 import os
 import re
 import shutil
@@ -73,11 +77,13 @@ __all__ = [
     "Entry",
     "Reuse",
     "check_cache",
+    "check_manifest",
     "default_location",
     "fingerprint_array",
     "fingerprint_bytes",
     "fingerprint_path",
     "fingerprint_volume",
+    "manifest_checksum",
     "parse_age",
     "stage_key",
 ]
@@ -127,7 +133,8 @@ def fingerprint_path(path) -> str:
     h = hashlib.blake2b(digest_size=20)
     files = [p] if p.is_file() else sorted(q for q in p.rglob("*") if q.is_file())
     for f in files:
-        h.update(str(f.relative_to(p) if f != p else f.name).encode() + b"\0")
+        # os.fsencode: a name that is not UTF-8 (surrogate escapes) hashes as its bytes on disk
+        h.update(os.fsencode(str(f.relative_to(p) if f != p else f.name)) + b"\0")
         with open(f, "rb") as fh:
             for block in iter(lambda: fh.read(1 << 22), b""):
                 h.update(block)
@@ -249,6 +256,7 @@ def check_cache(cache) -> Cache | None:
 
 
 _WRITE_FAILED: set = set()
+_NO_CHECKSUM: set = set()
 
 _URL = re.compile(r"^[a-zA-Z][a-zA-Z0-9+.-]*://")
 
@@ -290,7 +298,12 @@ class Cache:
 
     # -------------------------------------------------------------- read
     def load(self, stage: str, key: str) -> Entry | None:
-        """The entry of ``key``, or None on a miss. A damaged entry is dropped, warned, and a miss."""
+        """The entry of ``key``, or None on a miss. A damaged entry is dropped, warned, and a miss.
+
+        Damaged means anything short of a manifest that parses, names this entry, matches its own
+        checksum (:func:`manifest_checksum`: stage, key, version, values and array specs), whose
+        values are an object holding only finite numbers, and whose every array matches its
+        checksum."""
         base = self._base(stage, key)
         try:
             raw = self._read_bytes(base + ".json")
@@ -300,13 +313,15 @@ class Cache:
             return self._damaged(stage, key, f"manifest unreadable ({exc})")
         try:
             manifest = json.loads(raw.decode("utf-8"))
-            if manifest.get("key") != key or manifest.get("stage") != stage:
-                raise ValueError("manifest names another entry")
+            if isinstance(manifest, dict) and "checksum" not in manifest and "key" in manifest:
+                return self._unverifiable(stage, key)
+            check_manifest(manifest, stage, key)
             specs = manifest["arrays"]
             arrays = self._read_arrays(base + ".zarr", specs) if specs else {}
+            entry = Entry(arrays, manifest["values"])
         except Exception as exc:  # noqa: BLE001 -- any failure to read back is damage, never a crash
             return self._damaged(stage, key, f"{type(exc).__name__}: {exc}")
-        return Entry(arrays, manifest.get("values", {}))
+        return entry
 
     def _read_arrays(self, zpath: str, specs: dict) -> dict:
         import zarr
@@ -349,8 +364,19 @@ class Cache:
             return fh.read()
 
     def _damaged(self, stage: str, key: str, why: str) -> None:
+        why = " ".join(str(why).split())[:300]  # one line
         warnings.warn(f"pcsel cache: dropping damaged {stage} entry {key[:12]} in {self.location} "
                       f"({why}); recomputing it.", CacheWarning, stacklevel=3)
+        self.drop(stage, key)
+
+    def _unverifiable(self, stage: str, key: str) -> None:
+        """An entry whose manifest has no checksum (an older pcsel's, or edited): dropped and
+        recomputed, with one warning per cache and process (not one per entry)."""
+        if self.location not in _NO_CHECKSUM:
+            _NO_CHECKSUM.add(self.location)
+            warnings.warn(f"pcsel cache: dropping entries without a manifest checksum in {self.location} "
+                          f"(written by an older pcsel, or edited; first: {stage} {key[:12]}); "
+                          "recomputing them.", CacheWarning, stacklevel=3)
         self.drop(stage, key)
 
     # -------------------------------------------------------------- write
@@ -366,7 +392,14 @@ class Cache:
                                 for k, a in arrays.items()},
                         nbytes=int(sum(a.nbytes for a in arrays.values())))
         arrays = packed
-        body = json.dumps(manifest, allow_nan=True).encode("utf-8")
+        try:  # the manifest as it reads back (tuples -> lists), then its checksum
+            manifest = json.loads(json.dumps(manifest, allow_nan=False))
+        except ValueError:  # NaN or inf in the values: such an entry could never verify; not kept
+            warnings.warn(f"pcsel cache: not keeping a {stage} entry with a non-finite value.", CacheWarning,
+                          stacklevel=2)
+            return
+        manifest["checksum"] = manifest_checksum(manifest)
+        body = json.dumps(manifest, allow_nan=False).encode("utf-8")
         base = self._base(stage, key)
         try:
             if self.is_url:
@@ -498,6 +531,62 @@ class Cache:
                 shutil.rmtree(os.path.join(self.root, stage), ignore_errors=True)
             shutil.rmtree(os.path.join(self.root, ".tmp"), ignore_errors=True)
         return removed
+
+
+# ----------------------------------------------------------------------------- manifests
+
+#: Array packs are plain names (they are folder names inside ``<key>.zarr``).
+_PACK = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+_HEX = re.compile(r"^[0-9a-f]{40}$")
+#: Deepest nesting a manifest's values may have (a segments list is 4 deep).
+_MAX_DEPTH = 16
+
+
+def manifest_checksum(manifest: Mapping) -> str:
+    """BLAKE2b-160 of a manifest without its ``checksum``: stage, key, version, creation time,
+    values, array specs (shape, dtype, checksum, pack, offset) and size, as canonical JSON."""
+    body = {k: v for k, v in manifest.items() if k != "checksum"}
+    return fingerprint_bytes(b"pcsel-manifest\0", json.dumps(body, sort_keys=True, separators=(",", ":"),
+                                                              allow_nan=True).encode("utf-8"))
+
+
+def check_manifest(manifest, stage: str, key: str) -> None:
+    """Raise ValueError (saying why) unless ``manifest`` is an intact manifest of entry ``stage``/``key``."""
+    if not isinstance(manifest, dict):
+        raise ValueError("manifest is not a JSON object")
+    if manifest.get("checksum") != manifest_checksum(manifest):
+        raise ValueError("manifest fails its checksum")
+    if manifest.get("key") != key or manifest.get("stage") != stage:
+        raise ValueError("manifest names another entry")
+    if manifest.get("version") != STAGE_VERSIONS.get(stage):
+        raise ValueError(f"manifest has version {manifest.get('version')!r}, the stage {STAGE_VERSIONS.get(stage)!r}")
+    values, specs = manifest.get("values"), manifest.get("arrays")
+    if not isinstance(values, dict):
+        raise ValueError(f"values are {type(values).__name__}, not an object")
+    _check_finite(values, "values", 0)
+    if not isinstance(specs, dict):
+        raise ValueError(f"arrays are {type(specs).__name__}, not an object")
+    for name, spec in specs.items():
+        ok = (isinstance(spec, dict) and isinstance(spec.get("shape"), list)
+              and all(type(n) is int and n >= 0 for n in spec["shape"]) and isinstance(spec.get("dtype"), str)
+              and isinstance(spec.get("checksum"), str) and _HEX.match(spec["checksum"])
+              and isinstance(spec.get("pack"), str) and _PACK.match(spec["pack"])
+              and type(spec.get("offset")) is int and spec["offset"] >= 0)
+        if not ok:
+            raise ValueError(f"array {name!r} has a malformed spec")
+
+
+def _check_finite(obj, where: str, depth: int) -> None:
+    if depth > _MAX_DEPTH:
+        raise ValueError(f"{where} nested deeper than {_MAX_DEPTH}")
+    if isinstance(obj, float) and not math.isfinite(obj):
+        raise ValueError(f"{where} is {obj!r}")
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            _check_finite(v, f"{where}.{k}", depth + 1)
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            _check_finite(v, f"{where}[{i}]", depth + 1)
 
 
 def _pack(arrays: dict) -> tuple[dict, dict]:

@@ -472,3 +472,22 @@ def test_random_edits_of_selection_json_are_one_line_or_work(small):
     target()
     print(outcomes)
     assert outcomes["refused"] and outcomes["worked"], outcomes  # the edits reach both ways
+
+
+def test_damaged_thumbnail_is_rendered_again_not_a_crash(small, tmp_path):
+    """A flipped byte in a cached render (RESULTS/thumbnails/*.png): figure and report re-render that node."""
+    res = tmp_path / "res"
+    shutil.copytree(small / "res", res)
+    r = invoke(["report", res])
+    assert r.exit_code == 0, r.output
+    pngs = sorted((res / "thumbnails").glob("*_thumb.png"))
+    assert pngs
+    data = bytearray(pngs[0].read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    pngs[0].write_bytes(bytes(data))
+    r = invoke(["figure", res, "--out", tmp_path / "fig.png"])
+    assert r.exit_code == 0 and "Traceback" not in r.output, r.output
+    from PIL import Image
+
+    with Image.open(pngs[0]) as img:  # rewritten whole
+        img.load()

@@ -356,6 +356,23 @@ def _shape_key(shape: Shape | None, size: int, detail_size: int) -> str:
 CACHE_STAGE = "thumbnail"
 
 
+def _read_pngs(paths) -> tuple[bytes, bytes] | None:
+    """The bytes of both cached renders when both exist and decode (PNG's chunk CRCs catch a flipped
+    or truncated file); None otherwise: the node is rendered again and its files rewritten."""
+    from PIL import Image
+
+    out = []
+    for p in paths:
+        try:
+            data = p.read_bytes()
+            with Image.open(io.BytesIO(data)) as img:
+                img.load()
+        except Exception:  # noqa: BLE001 -- any damage is a miss, never a crash
+            return None
+        out.append(data)
+    return out[0], out[1]
+
+
 def render_thumbnails(sel, *, cache_dir=None, cache=None, size: int = 96, detail_size: int = 384,
                       progress: Progress | None = None) -> dict:
     """Thumbnail and detail render of every component of a selection.
@@ -410,8 +427,9 @@ def render_thumbnails(sel, *, cache_dir=None, cache=None, size: int = 96, detail
         if folder is not None:
             paths = (folder / f"{stem}_{key}_thumb.png", folder / f"{stem}_{key}_detail.png")
         entry = None
-        if paths is not None and paths[0].is_file() and paths[1].is_file():
-            out[node] = Thumbnail(node, paths[0].read_bytes(), paths[1].read_bytes(), 0.0, True)
+        kept = _read_pngs(paths) if paths is not None else None
+        if kept is not None:
+            out[node] = Thumbnail(node, kept[0], kept[1], 0.0, True)
         elif stage_cache is not None and (entry := stage_cache.load(CACHE_STAGE, skey)) is not None:
             thumb, detail = entry.arrays["thumb"].tobytes(), entry.arrays["detail"].tobytes()
             out[node] = Thumbnail(node, thumb, detail, 0.0, True)

@@ -30,3 +30,13 @@ def test_example_runs_quick(script, tmp_path, monkeypatch, capsys):
     for name in ("sweep.csv", "sweep.md", "sweep.png"):
         assert (out / "sweep" / name).stat().st_size > 0
     assert "written to" in capsys.readouterr().out
+
+
+def test_deviation_window_figure_runs_quick(tmp_path, monkeypatch, capsys):
+    """The README's picture of the surface deviation (examples/deviation_window.py)."""
+    script = EXAMPLES / "deviation_window.py"
+    monkeypatch.setattr(sys, "argv", [str(script), "--quick", "--out", str(tmp_path)])
+    runpy.run_path(str(script), run_name="__main__")
+    assert (tmp_path / "deviation-window.png").stat().st_size > 10_000
+    out = capsys.readouterr().out
+    assert "surface deviation" in out and "written to" in out

@@ -47,10 +47,17 @@ def _main(
     """Pick the few representative surfaces out of a large set of surfaces."""
 
 
+#: How the API names what the command line calls a flag (its messages name Python parameters).
+_FLAGS = {"'shape'": "--shape", "'dtype'": "--dtype", "'spacing'": "--spacing", "'byteorder'": "--byteorder",
+          "'max_memory'": "--max-memory", "overwrite=True": "--overwrite"}
+
+
 def fail(message: str) -> None:
-    """Print one red line and exit with code 1."""
+    """Print one red line (API parameter names given as the flags) and exit with code 1."""
     from rich.markup import escape
 
+    for api, flag in _FLAGS.items():
+        message = message.replace(api, flag)
     err.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
     raise typer.Exit(1)
 

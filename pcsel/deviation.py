@@ -127,6 +127,7 @@ import numpy as np
 import open3d as o3d
 from scipy.spatial import cKDTree
 
+from .errors import ParameterError
 from .transport import TransportPlan
 
 __all__ = ["Deviation", "Motion", "CloudMotion", "Probe", "cloud_motion", "window_probe", "probe_bound",
@@ -175,7 +176,7 @@ def default_radius(h: float) -> float:
     """
     h = float(h)
     if not (h > 0 and math.isfinite(h)):
-        raise ValueError(f"the sample spacing h must be a positive finite number, got {h!r}")
+        raise ParameterError(f"the sample spacing h must be a positive finite number, got {h!r}")
     return math.sqrt(MEDIAN_NEIGHBOURS / math.pi) * h
 
 
@@ -364,14 +365,14 @@ def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
         v, t = mesh, None
     v = np.asarray(v)
     if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] == 0:
-        raise ValueError(f"a surface needs (V, 3) vertices with V > 0, got shape {v.shape}")
+        raise ParameterError(f"a surface needs (V, 3) vertices with V > 0, got shape {v.shape}")
     if not np.isfinite(v).all():
-        raise ValueError("a surface has NaN or infinite vertex coordinates")
+        raise ParameterError("a surface has NaN or infinite vertex coordinates")
     t = np.zeros((0, 3), np.int32) if t is None else np.asarray(t)
     if t.size == 0:
         t = np.zeros((0, 3), np.int32)
     if t.ndim != 2 or t.shape[1] != 3:
-        raise ValueError(f"triangles must be (T, 3), got shape {t.shape}")
+        raise ParameterError(f"triangles must be (T, 3), got shape {t.shape}")
     return v, t
 
 
@@ -432,7 +433,7 @@ class Surface:
         self.vertices = np.array(v, dtype=np.float64, order="C")
         self.triangles = np.array(t, dtype=np.int32, order="C")
         if self.triangles.size and (self.triangles.min() < 0 or self.triangles.max() >= self.vertices.shape[0]):
-            raise ValueError("triangles index vertices that do not exist")
+            raise ParameterError("triangles index vertices that do not exist")
         self.centre = 0.5 * (self.vertices.min(axis=0) + self.vertices.max(axis=0))
         self._scale = float(np.abs(self.vertices - self.centre).max())
         self._scene = None
@@ -641,7 +642,7 @@ def _barycentric(A: np.ndarray, B: np.ndarray, plan: TransportPlan) -> tuple[np.
     mass = np.asarray(plan.mass, dtype=np.float64)
     n, m = A.shape[0], B.shape[0]
     if rows.size and (rows.max() >= n or cols.max() >= m or rows.min() < 0 or cols.min() < 0):
-        raise ValueError(f"the plan indexes points outside A ({n}) or B ({m})")
+        raise ParameterError(f"the plan indexes points outside A ({n}) or B ({m})")
     wa = np.bincount(rows, weights=mass, minlength=n)
     wb = np.bincount(cols, weights=mass, minlength=m)
     fa = np.stack([np.bincount(rows, weights=mass * B[cols, k], minlength=n) for k in range(3)], axis=1)
@@ -765,7 +766,7 @@ def _bend(v: np.ndarray, n0: np.ndarray, target: np.ndarray, n1: np.ndarray) -> 
 def _cloud_array(X, name: str) -> np.ndarray:
     X = np.asarray(X, dtype=np.float64)
     if X.ndim != 2 or X.shape[1] != 3 or X.shape[0] == 0:
-        raise ValueError(f"{name} must be a non-empty (N, 3) array, got shape {X.shape}")
+        raise ParameterError(f"{name} must be a non-empty (N, 3) array, got shape {X.shape}")
     return np.ascontiguousarray(X)
 
 
@@ -797,11 +798,11 @@ def window_motion(mesh_f, mesh_l, A, B, plan: TransportPlan, *, radius: float,
     """
     radius = float(radius)
     if not (radius > 0 and math.isfinite(radius)):
-        raise ValueError(f"radius must be a positive number, got {radius!r}")
+        raise ParameterError(f"radius must be a positive number, got {radius!r}")
     sf, sl = _as_surface(mesh_f), _as_surface(mesh_l)
     A, B = _cloud_array(A, "A"), _cloud_array(B, "B")
     if plan.n != A.shape[0] or plan.m != B.shape[0]:
-        raise ValueError(f"the plan is between {plan.n} and {plan.m} points, A and B have "
+        raise ParameterError(f"the plan is between {plan.n} and {plan.m} points, A and B have "
                          f"{A.shape[0]} and {B.shape[0]}")
     cm = clouds if clouds is not None else CloudMotion(sf, sl, A, B, plan, radius=radius)
     (step_a, ok_a), (step_b, ok_b) = cm.forward(), cm.backward()
@@ -1031,9 +1032,9 @@ def surface_deviation(surfaces, o: int, f: int, l: int, motion: Motion, t: float
     so, sf, sl = surfaces[o], surfaces[f], surfaces[l]
     t = float(t)
     if not (0.0 <= t <= 1.0):
-        raise ValueError(f"t must be in [0, 1], got {t!r}")
+        raise ParameterError(f"t must be in [0, 1], got {t!r}")
     if motion.targets_f.shape != sf.vertices.shape or motion.targets_l.shape != sl.vertices.shape:
-        raise ValueError("the motion does not belong to this window's ends (vertex counts differ)")
+        raise ParameterError("the motion does not belong to this window's ends (vertex counts differ)")
     bound = None if bound is None else float(bound)
     run = _Running(bound)
     try:

@@ -84,7 +84,7 @@ def check_volume_memory(shape, dtype, source, max_memory=None, loaded: bool = Fa
             f"{MEMORY_FRACTION:.0%} of the available memory"
         raise InputError(f"{source}: a {dims} {np.dtype(dtype).name} volume needs about {format_bytes(need)} "
                          f"{'more ' if loaded else ''}to {'' if loaded else 'read and '}extract isosurfaces, over {how} ({format_bytes(limit)}); "
-                         f"pass --max-memory (max_memory=) e.g. 64G or 'unlimited' to try anyway.")
+                         f"raise 'max_memory' (e.g. 64G, or 'unlimited') to try anyway.")
 
 
 # ----------------------------------------------------------------------------- volumes
@@ -106,9 +106,9 @@ def _parse3(value, name: str, path: Path, cast=float) -> tuple:
     try:
         out = tuple(cast(v) for v in value)
     except (TypeError, ValueError, OverflowError):
-        raise InputError(f"{path}: --{name} must be three comma-separated numbers, got {value!r}.") from None
+        raise InputError(f"{path}: '{name}' must be three comma-separated numbers, got {value!r}.") from None
     if len(out) != 3:
-        raise InputError(f"{path}: --{name} must have three values (x,y,z), got {len(out)}.")
+        raise InputError(f"{path}: '{name}' must have three values (x,y,z), got {len(out)}.")
     return out
 
 
@@ -205,7 +205,7 @@ def read_volume(path, *, shape=None, dtype=None, byteorder: str = "little",
     header_spacing = tuple(float(s) for s in header_spacing)
     if len(header_spacing) != 3 or not all(math.isfinite(s) and s > 0 for s in header_spacing):
         raise InputError(f"{path}: the header's voxel spacing {header_spacing} is not three numbers > 0; "
-                         f"give --spacing.")
+                         f"give 'spacing'.")
     origin = tuple(float(o) for o in origin)
     if len(origin) != 3 or not all(math.isfinite(o) for o in origin):
         origin = (0.0, 0.0, 0.0)
@@ -271,23 +271,23 @@ def _read_npz(path: Path, max_memory) -> np.ndarray:
 
 def _read_raw(path: Path, shape, dtype, byteorder: str, max_memory) -> np.ndarray:
     if shape is None or dtype is None:
-        raise InputError(f"{path}: a .raw volume needs --shape X,Y,Z and --dtype.")
+        raise InputError(f"{path}: a .raw volume needs 'shape' (X,Y,Z) and 'dtype'.")
     shp = _parse3(shape, "shape", path, cast=int)
     if min(shp) < 1:
-        raise InputError(f"{path}: --shape values must be >= 1, got {shp}.")
+        raise InputError(f"{path}: 'shape' values must be >= 1, got {shp}.")
     try:
         dt = np.dtype(dtype)
     except TypeError:
-        raise InputError(f"{path}: --dtype {dtype!r} is not a numpy dtype (e.g. uint8, uint16, float32).") from None
+        raise InputError(f"{path}: 'dtype' {dtype!r} is not a numpy dtype (e.g. uint8, uint16, float32).") from None
     if dt.hasobject or not (np.issubdtype(dt, np.number) or dt == bool) or np.issubdtype(dt, np.complexfloating):
-        raise InputError(f"{path}: --dtype must be a real numeric type (e.g. uint8, float32), got {dt}.")
+        raise InputError(f"{path}: 'dtype' must be a real numeric type (e.g. uint8, float32), got {dt}.")
     if byteorder not in ("little", "big"):
         raise InputError(f"{path}: byte order must be 'little' or 'big', got {byteorder!r}.")
     dt = dt.newbyteorder("<" if byteorder == "little" else ">")
     expected = math.prod(shp) * dt.itemsize
     size = path.stat().st_size
     if size != expected:
-        raise InputError(f"{path}: file has {size} bytes but --shape {','.join(map(str, shp))} x "
+        raise InputError(f"{path}: file has {size} bytes but 'shape' {','.join(map(str, shp))} x "
                          f"{dt.name} needs {expected}.")
     check_volume_memory(shp, dt, path, max_memory)
     data = np.fromfile(path, dtype=dt).reshape(shp[::-1])  # x fastest -> [z, y, x]

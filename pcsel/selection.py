@@ -886,7 +886,7 @@ def check_output(out, source, overwrite: bool = False) -> None:
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: exists and is not a folder.")
     if out.exists() and not overwrite:
-        raise InputError(f"{out}: output folder exists; pass overwrite=True (--overwrite) to replace it.")
+        raise InputError(f"{out}: output folder exists; pass overwrite=True to replace it.")
     if not isinstance(source, str) or source.startswith("<"):
         return
     src = Path(source)

@@ -122,9 +122,9 @@ def test_unreadable_file(tmp_path, monkeypatch):
 def test_raw_size_must_match_shape_and_dtype(tmp_path):
     path = tmp_path / "v.raw"
     sphere_field(12).tofile(path)
-    with pytest.raises(InputError, match=r"6912 bytes but --shape 12,12,13 x float32 needs 7488"):
+    with pytest.raises(InputError, match=r"6912 bytes but 'shape' 12,12,13 x float32 needs 7488"):
         read_volume(path, shape="12,12,13", dtype="float32")
-    with pytest.raises(InputError, match="needs --shape"):
+    with pytest.raises(InputError, match="needs 'shape'"):
         read_volume(path)
     with pytest.raises(InputError, match="not a numpy dtype"):
         read_volume(path, shape="12,12,12", dtype="flaot32")
@@ -212,7 +212,7 @@ def test_huge_volume_refused_before_allocating(tmp_path):
     with pytest.raises(InputError) as err:
         read_volume(path, max_memory="4G")
     msg = one_line(err.value)
-    assert "2048x2048x2048 float32" in msg and "GiB" in msg and "--max-memory" in msg
+    assert "2048x2048x2048 float32" in msg and "GiB" in msg and "'max_memory'" in msg and "--" not in msg
     assert volume_memory((2048,) * 3, 4) > 2**35
 
 

@@ -4,11 +4,12 @@ Usage::
 
     python benchmarks/run_all.py            # full sizes (tens of minutes)
     python benchmarks/run_all.py --quick    # small sizes, a few minutes
-    python benchmarks/run_all.py --only mcf hausdorff
+    python benchmarks/run_all.py --only mcf hausdorff deviation
     python benchmarks/run_all.py --collect  # merge the results already there
 
 Each benchmark runs as its own process (``bench_mcf.py``,
-``bench_hausdorff.py``, ``bench_extraction.py``, ``bench_e2e.py``) and
+``bench_hausdorff.py``, ``bench_extraction.py``, ``bench_e2e.py``,
+``bench_deviation.py``) and
 writes ``results/<name>.{json,md}``; this script then merges the JSON files
 into ``results/benchmarks.json`` and the Markdown tables, under the machine
 they ran on and the load average seen before and after each, into
@@ -37,6 +38,8 @@ BENCHES = {
     "hausdorff": ("bench_hausdorff.py", "Hausdorff distance", "hausdorff"),
     "extraction": ("bench_extraction.py", "Isosurface extraction, 32 levels", "extraction"),
     "e2e": ("bench_e2e.py", "End to end (`pcsel.select`, cold, no cache)", "e2e"),
+    "deviation": ("bench_deviation.py", "Deviation measure: surface vs samples (floor, time, kept, end to end)",
+                  "deviation"),
 }
 
 

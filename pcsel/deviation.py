@@ -835,10 +835,11 @@ class CloudMotion:
     ----------
     mesh_f, mesh_l, A, B, plan, radius
         As :func:`window_motion`.
-    normals_a, normals_b : (n, 3), (m, 3) float64 ndarray, optional
+    normals_a, normals_b : (n, 3), (m, 3) float64 ndarray, or a callable returning it, optional
         Normal of the triangle under every point of ``A`` on ``c_f`` (of ``B``
         on ``c_l``): a property of a node and its cloud, so a caller can keep
-        it across windows (:meth:`Surface.closest`); computed here when not given.
+        it across windows (:meth:`Surface.closest`); a callable is asked only
+        when its direction is computed; computed here when not given.
     """
 
     def __init__(self, mesh_f, mesh_l, A, B, plan: TransportPlan, *, radius: float,
@@ -868,6 +869,7 @@ class CloudMotion:
                 step, ok = _CloudView(dst).nearest(P + d) - P, np.ones(P.shape[0], bool)
             else:
                 normals = self._normals[side]
+                normals = normals() if callable(normals) else normals
                 if normals is None:
                     normals = src.closest(P)[1]
                 target, _, bad, sign = _snap_points(P, normals, d, dst, self.sign)

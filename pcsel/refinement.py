@@ -289,7 +289,7 @@ def refine(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: float,
         if ("clouds", f, l) not in memo:
             memo[("clouds", f, l)] = CloudMotion(surfaces[f], surfaces[l], clouds[f], clouds[l], plan_fn(f, l),
                                                  radius=window_radius(radius, clouds[f], clouds[l]),
-                                                 normals_a=normals_of(f), normals_b=normals_of(l))
+                                                 normals_a=lambda: normals_of(f), normals_b=lambda: normals_of(l))
         return memo[("clouds", f, l)]
 
     def known_motion(f: int, l: int):

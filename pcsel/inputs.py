@@ -13,8 +13,8 @@ needs of the input, worked out once:
   (:meth:`InputSet.fingerprints`, hashed on first use);
 - for volume inputs, every level's volume and isovalue, for the baselines
   (:meth:`InputSet.volumes`): the volume already read for a sweep, the
-  arrays themselves for an in-memory series; a folder series reads its
-  files there (the level builders read them in the workers);
+  arrays themselves for an in-memory series, and for a folder series the
+  volumes its level builders read (:class:`FrameLevel`: each file once per run);
 - the unit of epsilon and the area unit of the default ``min_area``.
 """
 
@@ -35,7 +35,7 @@ from .isosurface import Volume, isosurface_mesh
 from .level import sweep_isovalues
 from .options import LevelOptions, ReadOptions
 
-__all__ = ["InputSet", "VolumeLevel", "resolve_input", "level_components"]
+__all__ = ["InputSet", "VolumeLevel", "FrameLevel", "resolve_input", "level_components"]
 
 SURFACE_SUFFIXES = set(MESH_SUFFIXES) | set(CLOUD_SUFFIXES)
 
@@ -207,13 +207,37 @@ def _read_frame(path: Path, read_kw: dict, expect: tuple) -> Volume:
     return vol
 
 
-def _file_volume_builder(path: Path, isovalue: float, read_kw: dict, expect: tuple):
-    def build(min_area: float):
-        vol = _read_frame(path, read_kw, expect)
+@dataclass(eq=False)
+class FrameLevel:
+    """Builder of one level of a folder time series: the isosurface of one volume file.
+
+    The file is read once per run, where the run is driven: :meth:`volume`
+    keeps what it read, so the baselines use the same volume, and the
+    pipeline ships workers a :class:`VolumeLevel` on a shared copy of it
+    (:meth:`pcsel.executor.Executor.share`) instead of the file's name.
+    """
+
+    path: Path
+    isovalue: float
+    read_kw: dict
+    expect: tuple
+    _volume: Volume | None = None
+
+    def volume(self) -> Volume:
+        """The frame's volume (read on first use, checked against the series' first)."""
+        if self._volume is None:
+            self._volume = _read_frame(self.path, self.read_kw, self.expect)
+        return self._volume
+
+    def on(self, volume: Volume | None) -> "FrameLevel":
+        """The same level on another copy of its volume (None: read it again where it runs)."""
+        return FrameLevel(self.path, self.isovalue, self.read_kw, self.expect, volume)
+
+    def __call__(self, min_area: float):
+        vol = self.volume()
         note = _nan_note(vol)
-        comps, dropped = level_components(vol, isovalue, min_area)
+        comps, dropped = level_components(vol, self.isovalue, min_area)
         return comps, dropped, [note] if note else []
-    return build
 
 
 def _surface_builder(files: Sequence[Path]):
@@ -387,10 +411,11 @@ def _folder_input(path: Path, levels, isovalues, value_range, isovalue, read: Re
         first = read_volume(folder.levels[0][2][0], **read_kw)
         _check_volume(first, max_memory=read.max_memory, loaded=True)
         expect = (first.data.shape, first.spacing)
-        builders = [_file_volume_builder(files[0], iso, read_kw, expect) for _, _, files in folder.levels]
+        builders = [FrameLevel(files[0], iso, read_kw, expect) for _, _, files in folder.levels]
+        builders[0]._volume = first
 
-        def volumes():  # the baselines read the series' files here; the builders read them in the workers
-            return [first] + [_read_frame(files[0], read_kw, expect) for _, _, files in folder.levels[1:]]
+        def volumes():  # the same reads as the level builders' (each file once per run)
+            return [b.volume() for b in builders]
         return InputSet("time-series", str(path), [v for v, _, _ in folder.levels],
                         [s for _, s, _ in folder.levels], builders, first.cell_size, first.cell_size ** 2,
                         [], [iso] * len(builders), lambda: fps("time-series", iso), volumes)

@@ -42,7 +42,7 @@ from . import cache as _cache
 from .cache import Reuse, stage_key
 from .errors import InputError
 from .executor import Executor, Progress
-from .inputs import InputSet, VolumeLevel, resolve_input
+from .inputs import FrameLevel, InputSet, VolumeLevel, resolve_input
 from .level import Level, MeshSpill, SpilledLevel
 from .matching import Edge, Node, build_paths, match_levels
 from .options import Options, RunOptions
@@ -139,6 +139,8 @@ def _sampled_levels(ex: Executor, source, opts: Options) -> SampledLevels:
 
     def ship_level(i, args):  # a volume level's volume goes once to all workers, not once per call
         build = args[0]
+        if isinstance(build, FrameLevel):  # a series' file: read here once, shared like any volume
+            return (build.on(None), *args[1:], ex.share(build.volume()))
         return (build.on(None), *args[1:], ex.share(build.volume)) if isinstance(build, VolumeLevel) else args
 
     # each level's meshes go to the run's mesh file as the level arrives: never all of them in memory

@@ -733,3 +733,21 @@ def test_trimesh_is_imported_on_first_read_and_stays_quiet(tmp_path):
                        cwd=Path(__file__).parents[1])
     assert r.returncode == 0 and r.stdout.strip() == "1", (r.stdout, r.stderr[-2000:])
     assert r.stderr == "", r.stderr[-2000:]
+
+
+def test_a_folder_series_reads_each_file_once_per_run(tmp_path, monkeypatch):
+    """Levels and baselines share one read of every frame, in this process or with workers."""
+    from pcsel import inputs
+
+    ax = np.arange(16) - 7.5
+    x, y, z = np.meshgrid(ax, ax, ax, indexing="ij")
+    for i in range(4):
+        np.save(tmp_path / f"t{i}.npy", np.exp(-((x - i) ** 2 + y ** 2 + z ** 2) / 12.0).astype(np.float32))
+    reads = []
+    real = inputs.read_volume
+    monkeypatch.setattr(inputs, "read_volume", lambda p, **kw: reads.append(Path(p).name) or real(p, **kw))
+    for jobs in (1, 2):
+        reads.clear()
+        sel = pcsel.select(tmp_path, isovalue=0.3, epsilon=1, jobs=jobs, coarse_points=32, dense_points=128)
+        assert sorted(reads) == [f"t{i}.npy" for i in range(4)], (jobs, reads)
+        assert "contour-tree" in sel.baselines

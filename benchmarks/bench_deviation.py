@@ -70,7 +70,7 @@ from pcsel.isosurface import isosurface_mesh
 from pcsel.sampling import points_for_area, sample_component
 from pcsel.transport import transport_plan
 
-from _common import run_isolated, write_results
+from _common import median_time, run_isolated, write_results
 
 DENSE = 4096
 TS = (0.25, 0.5, 0.75)
@@ -84,15 +84,6 @@ def _largest(volume, iso: float, cell: float):
     v, t = isosurface_mesh(volume, iso)
     comps, _ = split_components(v, t, 4.0 * cell * cell)
     return comps[0] if comps else None
-
-
-def _timed(fn, repeats: int):
-    times, out = [], None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), out
 
 
 # ----------------------------------------------------------------------------- 1. floor
@@ -145,17 +136,17 @@ def window_timing(label: str, comps, cell: float, repeats: int, *, copy: bool = 
         surfaces[k].groups()
     scenes = (time.perf_counter() - t0) / len(comps)
     f, l = 0, len(comps) - 1
-    t_plan, plan = _timed(lambda: transport_plan(clouds[f], clouds[l]), 1)
-    t_motion, motion = _timed(lambda: dv.window_motion(surfaces[f], surfaces[l], clouds[f], clouds[l], plan,
+    t_plan, plan = median_time(lambda: transport_plan(clouds[f], clouds[l]), 1)
+    t_motion, motion = median_time(lambda: dv.window_motion(surfaces[f], surfaces[l], clouds[f], clouds[l], plan,
                                                        radius=dv.default_radius(h)), 1)
     trees = CloudTrees(clouds)
     nodes = []
     for o in range(1, l):
         t = interpolation_parameter(comps[f].area, comps[o].area, comps[l].area, o / l)
         trees[o].tree  # refinement keeps the node's tree across windows
-        t_cloud, hd = _timed(lambda: trees.hausdorff(o, interpolate(clouds[f], clouds[l], plan, t)), repeats)
-        t_full, full = _timed(lambda: dv.surface_deviation(surfaces, o, f, l, motion, t), repeats)
-        t_bound, early = _timed(lambda: dv.surface_deviation(surfaces, o, f, l, motion, t, bound=cell), repeats)
+        t_cloud, hd = median_time(lambda: trees.hausdorff(o, interpolate(clouds[f], clouds[l], plan, t)), repeats)
+        t_full, full = median_time(lambda: dv.surface_deviation(surfaces, o, f, l, motion, t), repeats)
+        t_bound, early = median_time(lambda: dv.surface_deviation(surfaces, o, f, l, motion, t, bound=cell), repeats)
         assert (early.value > cell) == (full.value > cell)
         nodes.append({"node": o, "t": round(t, 4), "vertices": int(comps[o].vertices.shape[0]),
                       "samples_cells": hd / cell, "surface_cells": full.value / cell,

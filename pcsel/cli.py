@@ -266,7 +266,7 @@ def select(
     run = _run_options(cache, no_cache, jobs, scheduler)
     message = _interrupt_message(out_dir, run)
     try:
-        check_output(out_dir, input, overwrite)  # before the run, not after it
+        check_output(out_dir, input, overwrite, keep=[run["cache"]])  # before the run, not after it
         with _InterruptGuard(message), _StageProgress(not quiet) as prog:
             sel = run_select(
                 input, epsilon=epsilon, levels=levels, isovalues=_floats(isovalues, "--isovalues"),
@@ -298,8 +298,12 @@ def demo(
     """Run the whole method on the built-in distorted sphere (64^3, 32 levels)."""
     from .pipeline import select as run_select
 
+    from .selection import check_output
+
     run = _run_options(cache, no_cache, jobs, scheduler)
     try:
+        # the demo replaces its own earlier results folder, never anything else (checked before the run)
+        check_output(out_dir, "distorted-sphere", True, keep=[run["cache"]])
         with _StageProgress(not quiet) as prog:
             sel = run_select("distorted-sphere", epsilon=epsilon, levels=32, progress=prog, **run)
         sel.save(out_dir, overwrite=True)

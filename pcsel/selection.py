@@ -874,12 +874,16 @@ def _one_line(text: str) -> str:
 
 # ----------------------------------------------------------------------------- atomic folders
 
-def check_output(out, source, overwrite: bool = False) -> None:
-    """Refuse an output folder that exists (unless ``overwrite``) or overlaps the input.
+def check_output(out, source, overwrite: bool = False, keep=()) -> None:
+    """Refuse an output folder whose replacement would lose anything that is not a results folder.
 
     ``source`` is what the results come from (a path, a data set name, or
-    ``"<array>"``); a folder inside the input folder, or one that contains
-    the input, is refused whatever ``overwrite`` says.
+    ``"<array>"``). Refused whatever ``overwrite`` says: a folder inside the
+    input folder or containing the input; an existing non-empty folder that
+    is not a pcsel results folder (no ``selection.json``: pcsel replaces only
+    its own); a folder that contains the working directory; a folder that is
+    or contains one of the paths in ``keep`` (the stage cache). An existing
+    results folder is replaced only with ``overwrite``.
     """
     out = Path(out)
     source = str(source) if isinstance(source, Path) else source
@@ -887,18 +891,35 @@ def check_output(out, source, overwrite: bool = False) -> None:
         raise InputError(f"{out}: exists and is not a folder.")
     if out.exists() and not overwrite:
         raise InputError(f"{out}: output folder exists; pass overwrite=True to replace it.")
-    if not isinstance(source, str) or source.startswith("<"):
-        return
-    src = Path(source)
-    if not src.exists():
-        return  # a built-in data set name
-    src, dst = src.resolve(), out.resolve()
-    if src.is_dir() and (dst == src or src in dst.parents):
-        raise InputError(f"{out}: output folder is inside the input folder {source}; it would be read as "
-                         f"input next time. Write it somewhere else.")
-    if dst == src or dst in src.parents:
-        raise InputError(f"{out}: output folder contains the input {source}; replacing it would delete "
-                         f"the input. Write it somewhere else.")
+    dst = out.resolve()
+    src = Path(source) if isinstance(source, str) and not source.startswith("<") else None
+    if src is not None and src.exists():  # not a built-in data set name
+        src = src.resolve()
+        if src.is_dir() and (dst == src or src in dst.parents):
+            raise InputError(f"{out}: output folder is inside the input folder {source}; it would be read as "
+                             f"input next time. Write it somewhere else.")
+        if dst == src or dst in src.parents:
+            raise InputError(f"{out}: output folder contains the input {source}; replacing it would delete "
+                             f"the input. Write it somewhere else.")
+    for k in keep:
+        if k is None or "://" in str(k):
+            continue
+        kp = Path(k).resolve()
+        if kp == dst or dst in kp.parents:
+            raise InputError(f"{out}: output folder is or contains the cache {k}; replacing it would delete the "
+                             f"cache. Write the results somewhere else.")
+    if out.exists():
+        try:
+            foreign = any(out.iterdir()) and not (out / "selection.json").is_file()
+        except OSError as exc:
+            raise InputError(f"{out}: cannot read the folder ({exc.strerror or exc}).") from None
+        if foreign:
+            raise InputError(f"{out}: exists and is not a pcsel results folder (no selection.json); pcsel only "
+                             f"replaces its own results folders. Write the results somewhere else.")
+        cwd = Path.cwd().resolve()
+        if dst == cwd or dst in cwd.parents:
+            raise InputError(f"{out}: output folder contains the working directory; replacing it would delete "
+                             f"that. Write the results somewhere else.")
 
 
 _AT_FDCWD = -100

@@ -475,8 +475,15 @@ def test_output_folder_exists_refused_unless_overwrite(tmp_path):
     msg = cli_error(cli(str(tmp_path / "v.npy"), "--epsilon", "2", "--levels", "2", "--out", str(out)))
     assert "output folder exists" in msg and "--overwrite" in msg
     assert (out / "keep.txt").read_text() == "mine"
+    # --overwrite replaces a results folder, never a folder of someone else's files
+    msg = cli_error(cli(str(tmp_path / "v.npy"), "--epsilon", "2", "--levels", "2", "--out", str(out), "--overwrite"))
+    assert "not a pcsel results folder" in msg and (out / "keep.txt").read_text() == "mine"
+    (out / "keep.txt").unlink()
+    r = cli(str(tmp_path / "v.npy"), "--epsilon", "2", "--levels", "2", "--out", str(out), "--overwrite")  # empty
+    assert r.exit_code == 0 and (out / "selection.json").is_file()
+    (out / "stale.txt").write_text("old result")
     r = cli(str(tmp_path / "v.npy"), "--epsilon", "2", "--levels", "2", "--out", str(out), "--overwrite")
-    assert r.exit_code == 0 and not (out / "keep.txt").exists() and (out / "selection.json").is_file()
+    assert r.exit_code == 0 and not (out / "stale.txt").exists() and (out / "selection.json").is_file()
     (tmp_path / "file").write_text("x")
     assert "not a folder" in cli_error(cli(str(tmp_path / "v.npy"), "--epsilon", "2", "--out",
                                            str(tmp_path / "file"), "--overwrite"))

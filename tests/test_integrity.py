@@ -491,3 +491,44 @@ def test_damaged_thumbnail_is_rendered_again_not_a_crash(small, tmp_path):
 
     with Image.open(pngs[0]) as img:  # rewritten whole
         img.load()
+
+
+# ----------------------------------------------------------------------------- F3, F4: nothing deleted
+
+def test_f3_demo_never_replaces_a_folder_that_is_not_its_results(tmp_path, monkeypatch):
+    """`mkdir -p sb/keep; echo x > sb/keep/thesis.txt; pcsel demo --out sb` keeps thesis.txt."""
+    (tmp_path / "sb" / "keep").mkdir(parents=True)
+    (tmp_path / "sb" / "keep" / "thesis.txt").write_text("x")
+    r = invoke(["demo", "--out", tmp_path / "sb", "-q"])
+    assert r.exit_code == 1 and "not a pcsel results folder" in one_error_line(r, "sb")
+    assert (tmp_path / "sb" / "keep" / "thesis.txt").read_text() == "x"
+    # an ancestor of the working directory, and --overwrite on a folder that is not a results folder
+    work = tmp_path / "a" / "b"
+    work.mkdir(parents=True)
+    monkeypatch.chdir(work)
+    r = invoke(["demo", "--out", tmp_path / "a", "-q"])
+    assert r.exit_code == 1 and work.is_dir()
+    np.save(tmp_path / "v.npy", np.zeros((4, 4, 4)))
+    r = invoke(["select", tmp_path / "v.npy", "--epsilon", "1", "--out", tmp_path / "sb", "--overwrite"])
+    assert r.exit_code == 1 and (tmp_path / "sb" / "keep" / "thesis.txt").is_file()
+
+
+def test_f3_demo_replaces_its_own_results_folder(tmp_path):
+    res = tmp_path / "demo"
+    res.mkdir()
+    (res / "selection.json").write_text("{}")  # a results folder (its content is replaced whole)
+    from pcsel.selection import check_output
+
+    check_output(res, "distorted-sphere", True)
+    check_output(tmp_path / "empty-or-new", "distorted-sphere", True)
+
+
+def test_f4_out_equal_to_or_containing_the_cache_is_refused(tmp_path):
+    cache = tmp_path / "res" / "cache"
+    cache.mkdir(parents=True)
+    (tmp_path / "res" / "selection.json").write_text("{}")
+    np.save(tmp_path / "v.npy", np.zeros((4, 4, 4)))
+    for out in (tmp_path / "res", cache):
+        r = invoke(["select", tmp_path / "v.npy", "--epsilon", "1", "--out", out, "--overwrite", "--cache", cache])
+        assert r.exit_code == 1 and "cache" in one_error_line(r, out.name), r.output
+        assert cache.is_dir()

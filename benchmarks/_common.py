@@ -119,6 +119,31 @@ def _rss_bytes(pid: int) -> int:
     return 0
 
 
+class StageClock:
+    """Progress callback of a timed ``pcsel.select``: when each stage first and last reported.
+
+    :meth:`spans` gives seconds per stage, plus ``input`` (before the first
+    report) and ``baselines+result`` (after the last); ``start``: seconds from
+    this clock's creation to the run's start, ``wall``: the run's wall time.
+    """
+
+    def __init__(self) -> None:
+        self.t0 = time.perf_counter()
+        self.stages: dict = {}
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        now = time.perf_counter() - self.t0
+        s = self.stages.setdefault(stage, [now, now])
+        s[1] = now
+
+    def spans(self, wall: float, start: float = 0.0) -> dict:
+        out = {k: round(v[1] - v[0], 2) for k, v in self.stages.items()}
+        if self.stages:
+            out["input"] = round(min(v[0] for v in self.stages.values()) - start, 2)
+            out["baselines+result"] = round(wall + start - max(v[1] for v in self.stages.values()), 2)
+        return out
+
+
 class TreeMemory:
     """Peak resident memory of this process plus all its descendants, summed.
 

@@ -233,23 +233,15 @@ def kept(name: str) -> list[dict]:
 E2E_CHILD = r"""
 import json, sys, time
 sys.path.insert(0, {bench!r})
-from _common import TreeMemory
+from _common import StageClock, TreeMemory
 import pcsel, pcsel.datasets
 dev, shape = {dev!r}, tuple({shape!r})
 vol = pcsel.datasets.rayleigh_taylor(shape)
-stages = {{}}
-t0 = time.perf_counter()
-def progress(stage, done, total):
-    now = time.perf_counter() - t0
-    s = stages.setdefault(stage, [now, now])
-    s[1] = now
+clock = StageClock()
 with TreeMemory() as mem:
-    sel = pcsel.select(vol, epsilon=2, levels=32, deviation=dev, progress=progress)
-wall = time.perf_counter() - t0
-spans = {{k: round(v[1] - v[0], 2) for k, v in stages.items()}}
-if stages:  # before the first progress report (input) and after the last (baselines, result)
-    spans["input"] = round(min(v[0] for v in stages.values()), 2)
-    spans["baselines+result"] = round(wall - max(v[1] for v in stages.values()), 2)
+    sel = pcsel.select(vol, epsilon=2, levels=32, deviation=dev, progress=clock)
+wall = time.perf_counter() - clock.t0
+spans = clock.spans(wall)
 print(json.dumps(dict(deviation=dev, shape=list(shape), wall_s=round(wall, 2), stages=spans,
                       components=len(sel.components), paths=len(sel.paths),
                       representatives=len(sel.representatives), tree_peak_mib=round(mem.peak / 2**20, 1))))

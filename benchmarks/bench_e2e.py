@@ -28,7 +28,7 @@ EPSILON = 2.0
 CHILD = r"""
 import inspect, json, sys, time
 sys.path.insert(0, {bench!r})
-from _common import TreeMemory, smooth_field
+from _common import StageClock, TreeMemory, smooth_field
 import pcsel, pcsel.datasets
 EPSILON = {epsilon!r}
 shape, levels, dense, data = {shape!r}, {levels!r}, {dense!r}, {data!r}
@@ -37,23 +37,15 @@ if data == "smooth":
 else:
     vol = pcsel.datasets.load(data)
     shape = list(vol.data.shape)
-stages = {{}}
-t0 = time.perf_counter()
-def progress(stage, done, total):
-    now = time.perf_counter() - t0
-    s = stages.setdefault(stage, [now, now])
-    s[1] = now
-kw = dict(epsilon=EPSILON, levels=levels, dense_points=dense, progress=progress)
+clock = StageClock()
+kw = dict(epsilon=EPSILON, levels=levels, dense_points=dense, progress=clock)
 if "cache" in inspect.signature(pcsel.select).parameters:
     kw["cache"] = None
 t = time.perf_counter()
 with TreeMemory() as mem:  # from here on: the run's own memory, workers included
     sel = pcsel.select(vol, **kw)
 wall = time.perf_counter() - t
-spans = {{k: round(v[1] - v[0], 2) for k, v in stages.items()}}
-if stages:  # before the first progress report (input) and after the last (baselines, result)
-    spans["input"] = round(min(v[0] for v in stages.values()) - (t - t0), 2)
-    spans["baselines+result"] = round(wall + (t - t0) - max(v[1] for v in stages.values()), 2)
+spans = clock.spans(wall, start=t - clock.t0)
 print(json.dumps(dict(data=data, shape=list(shape), levels=levels, dense_points=dense, wall_s=round(wall, 2),
                       stages=spans,
                       components=len(sel.components), paths=len(sel.paths),

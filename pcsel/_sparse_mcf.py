@@ -63,9 +63,6 @@ __all__ = ["SparseSolution", "solve_sparse", "available", "guide_floor"]
 
 #: Iteration cap of the network simplex (every result code is checked).
 NUM_ITER_MAX = 10**9
-#: Rows per block of the certificate scan: 256 x m float64 stays in cache-ish
-#: sizes and lets two threads overlap ``cdist`` (which releases the GIL).
-BLOCK_ROWS = 256
 #: Violating pairs added per row (and per column) after a failed certificate:
 #: all of them while they are at most ``ADD_PER_LINE`` per violating row on
 #: average, else the ``ADD_WORST_PER_LINE`` most negative of every row and of

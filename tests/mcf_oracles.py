@@ -10,7 +10,11 @@ import os
 import numpy as np
 from scipy.spatial.distance import cdist
 
-from pcsel._sparse_mcf import ADD_PER_LINE, BLOCK_ROWS, Cells, Certificate, _scan_parallel
+from pcsel._sparse_mcf import ADD_PER_LINE, Cells, Certificate, _scan_parallel
+
+#: Rows per block of the full scan: 256 x m float64 stays in cache-ish sizes and lets two
+#: threads overlap ``cdist`` (which releases the GIL).
+BLOCK_ROWS = 256
 
 
 def _scan_block(A: np.ndarray, B: np.ndarray, u: np.ndarray, v: np.ndarray,

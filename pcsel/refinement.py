@@ -303,11 +303,11 @@ def refine(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: float,
 
     def motion_fn(f: int, l: int):
         if known_motion(f, l) is None:
-            memo[("motion", f, l)] = memoized(
-                "motion", motion_key(f, l),
-                lambda: window_motion(surfaces[f], surfaces[l], clouds[f], clouds[l], plan_fn(f, l),
-                                      radius=window_radius(radius, clouds[f], clouds[l]),
-                                      clouds=cloud_motion_fn(f, l)), load=False)
+            def compute():
+                cm = cloud_motion_fn(f, l)  # its radius and plan: the window's, computed once
+                return window_motion(surfaces[f], surfaces[l], clouds[f], clouds[l], cm.plan, radius=cm.radius,
+                                     clouds=cm)
+            memo[("motion", f, l)] = memoized("motion", motion_key(f, l), compute, load=False)
         return memo[("motion", f, l)]
 
     def probe_fn(f: int, l: int, forward: bool):

@@ -27,7 +27,8 @@ API
     groups), each built on first use and reused by every window.
 ``surface_deviation(surfaces, o, f, l, motion, t, *, bound=None) -> Deviation``
     Per (window, node). ``Deviation(value, exact)``: ``exact=False`` only with a
-    ``bound``, when ``value`` is a lower bound already above it.
+    ``bound``, when ``value`` is a lower bound already above it, or (with
+    ``certify``) an upper bound at most it.
 
 The method
 ----------
@@ -98,7 +99,11 @@ could beat the largest distance found so far.
 Both directions are interleaved (representatives, then the points with the
 largest bounds, then the rest). With a ``bound`` the computation stops at the
 first exact distance above it; the run is otherwise the same, so decisions
-and exact values are those of the full computation.
+and exact values are those of the full computation. With ``certify`` as well,
+points whose upper bound is within the bound are never measured: a node well
+inside epsilon is accepted from its representatives' bounds alone, and the
+value returned is then an upper bound (refinement computes the exact values
+of the nodes it finally drops, once).
 
 Open3D objects stay inside :class:`Surface` (and read-only inputs are
 copied before they reach Open3D); what crosses the module boundary is numpy.
@@ -187,8 +192,9 @@ class Deviation:
     Attributes
     ----------
     value : float
-        The deviation (world units) when ``exact``; otherwise a lower bound
-        of it that already exceeds the ``bound`` it was computed against.
+        The deviation (world units) when ``exact``; otherwise a bound of it
+        that decides the test against the ``bound`` it was computed against:
+        a lower bound when above it, an upper bound when at most it.
     exact : bool
         True when ``value`` is the full computation's value.
     """
@@ -442,6 +448,13 @@ class Surface:
         self._fnormals: np.ndarray | None = None
         self._ring: tuple[np.ndarray, np.ndarray] | None = None
         self._groups: _Groups | None = None
+        self._cubes: dict[float, _Cubes] = {}
+
+    def cubes(self, bound: float) -> "_Cubes":
+        """:class:`_Cubes` of the vertices at ``bound`` (cached per bound)."""
+        if bound not in self._cubes:
+            self._cubes[bound] = _Cubes(self.vertices, bound)
+        return self._cubes[bound]
 
     def __repr__(self) -> str:
         kind = "cloud" if self.is_cloud else f"{self.triangles.shape[0]} triangles"
@@ -587,9 +600,12 @@ class Surface:
         q = _writeable(points - self.centre, np.float32)
         d32 = self.scene.compute_distance(o3d.core.Tensor(q)).numpy().astype(np.float64)
         tol = self._tolerance(points, float(d32.max()))
-        cand = np.flatnonzero((d32 >= d32.max() - 2.0 * tol) & (d32 > run.value - tol))
-        run.add(self.distances(points[cand]))
-        return d32 + tol
+        ub = d32 + tol
+        near_max = d32 >= d32.max() - 2.0 * tol  # the others are below an exact candidate's distance
+        cand = near_max & (ub > run.threshold)
+        run.skip(ub[near_max & ~cand])
+        run.add(self.distances(points[np.flatnonzero(cand)]))
+        return ub
 
     def _tolerance(self, points: np.ndarray, dmax: float) -> float:
         """Bound on the error of Open3D's float32 distances (coordinates centred)."""
@@ -985,11 +1001,29 @@ class _CloudView:
 # ----------------------------------------------------------------------------- deviation
 
 class _Running:
-    """Largest distance so far; raises :class:`_Exceeded` past the bound."""
+    """Largest distance so far; raises :class:`_Exceeded` past the bound.
 
-    def __init__(self, bound: float | None) -> None:
+    With a ``floor`` (certifying ``deviation <= floor``), points whose upper
+    bound is at most the floor are not measured: :meth:`skip` keeps the
+    largest such bound, and the result is an upper bound (``upper``) instead
+    of the exact maximum when that bound exceeds the exact maximum found.
+    """
+
+    def __init__(self, bound: float | None, floor: float | None = None) -> None:
         self.value = 0.0
         self.bound = bound
+        self.floor = floor
+        self.upper = 0.0
+
+    @property
+    def threshold(self) -> float:
+        """Points whose upper bound is at most this need not be measured."""
+        return self.value if self.floor is None else max(self.value, self.floor)
+
+    def skip(self, ub: np.ndarray) -> None:
+        """Record the upper bounds (each at most :attr:`threshold`) of points left unmeasured."""
+        if ub.size:
+            self.upper = max(self.upper, float(ub.max()))
 
     def add(self, d: np.ndarray) -> None:
         if d.size:
@@ -1003,7 +1037,7 @@ class _Exceeded(Exception):
 
 
 def surface_deviation(surfaces, o: int, f: int, l: int, motion: Motion, t: float, *,
-                      bound: float | None = None) -> Deviation:
+                      bound: float | None = None, certify: bool = False) -> Deviation:
     """Deviation of node ``o`` from the interpolate of window ``[f, l]`` at ``t`` (steps 5-6).
 
     Parameters
@@ -1020,14 +1054,20 @@ def surface_deviation(surfaces, o: int, f: int, l: int, motion: Motion, t: float
         (:func:`pcsel.interpolation.interpolation_parameter`).
     bound : float, optional
         Epsilon: stop as soon as the deviation is known to exceed it.
+    certify : bool
+        With a ``bound``: only decide ``deviation <= bound``. Points whose
+        upper bound is at most ``bound`` are then not measured, and a
+        deviation within the bound may come back as an upper bound of it
+        (much cheaper when the deviation is well below the bound).
 
     Returns
     -------
     Deviation
         ``exact=True``: the two-sided vertex-based Hausdorff distance between
         ``o``'s mesh and the advected end meshes. ``exact=False`` (only with a
-        ``bound``): a lower bound of it, above ``bound``; the decision
-        ``value > bound`` is the full computation's.
+        ``bound``): a lower bound of it above ``bound``, or (only with
+        ``certify``) an upper bound of it at most ``bound``; either way the
+        decision ``value > bound`` is the full computation's.
     """
     if not isinstance(surfaces, Surfaces):
         surfaces = Surfaces(surfaces)
@@ -1038,7 +1078,7 @@ def surface_deviation(surfaces, o: int, f: int, l: int, motion: Motion, t: float
     if motion.targets_f.shape != sf.vertices.shape or motion.targets_l.shape != sl.vertices.shape:
         raise ParameterError("the motion does not belong to this window's ends (vertex counts differ)")
     bound = None if bound is None else float(bound)
-    run = _Running(bound)
+    run = _Running(bound, bound if certify else None)
     try:
         ends = [(motion.positions_f(sf.vertices, t), sf.groups()),
                 (motion.positions_l(sl.vertices, t), sl.groups())]
@@ -1051,7 +1091,94 @@ def surface_deviation(surfaces, o: int, f: int, l: int, motion: Motion, t: float
         backward.resolve()
     except _Exceeded:
         return Deviation(run.value, False)
+    if run.upper > run.value:  # certified: some points were only bounded, by at most ``bound``
+        return Deviation(run.upper, False)
     return Deviation(run.value, True)
+
+
+class _Cubes:
+    """Which points lie within ``bound`` of a point set ``P``, certified by cubes (no tree).
+
+    Two tests, both exact as certificates: a point sharing a cube of side
+    ``bound / sqrt(3)`` with a point of ``P`` is within the cube's diagonal
+    ``bound`` of it; a point whose 3x3x3 block of cubes of side
+    ``bound / (2 sqrt(3))`` holds a point of ``P`` is within the block's
+    reach, twice that side's diagonal. Points the tests do not certify may
+    still be within ``bound``.
+    """
+
+    def __init__(self, P: np.ndarray, bound: float) -> None:
+        self.sides = [bound / math.sqrt(3.0) * (1.0 - 1e-9), bound / (2.0 * math.sqrt(3.0)) * (1.0 - 1e-9)]
+        ok = P.shape[0] > 0 and all(s > 0 and math.isfinite(s) for s in self.sides)
+        self.lo = P.min(axis=0) - 2.0 * self.sides[0] if ok else None
+        self.grids = []
+        if ok:
+            for side in self.sides:
+                span = np.floor((P.max(axis=0) - self.lo) / side).astype(np.int64) + 3
+                if float(np.prod(span.astype(np.float64))) >= 2.0 ** 62:
+                    self.lo, self.grids = None, []
+                    break
+                self.grids.append((side, span, None))
+            self.P = P
+
+    def _grid(self, k: int):
+        side, span, occupied = self.grids[k]
+        if occupied is None:  # built on first use: a dense occupancy, or the sorted codes of a large grid
+            code = self._code(np.floor((self.P - self.lo) / side).astype(np.int64), span)
+            size = int(np.prod(span))
+            if size <= _DENSE_CUBES:
+                occupied = np.zeros(size, bool)
+                occupied[code] = True
+            else:
+                occupied = np.unique(code)
+            self.grids[k] = (side, span, occupied)
+        return side, span, occupied
+
+    @staticmethod
+    def _code(c: np.ndarray, span: np.ndarray) -> np.ndarray:
+        return (c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2]
+
+    @staticmethod
+    def _holds(occupied: np.ndarray, code: np.ndarray) -> np.ndarray:
+        if occupied.dtype == bool:
+            return occupied[code]
+        order = np.argsort(code, kind="stable")  # sorted needles: a merge, not random probes
+        at = np.minimum(np.searchsorted(occupied, code[order]), occupied.size - 1)
+        out = np.empty(code.size, bool)
+        out[order] = occupied[at] == code[order]
+        return out
+
+    def near(self, Q: np.ndarray) -> np.ndarray:
+        """(len(Q),) bool: certified within ``bound`` of ``P``."""
+        out = np.zeros(Q.shape[0], bool)
+        if self.lo is None or Q.shape[0] == 0:
+            return out
+        s1, span1, occ1 = self._grid(0)
+        c = np.floor((Q - self.lo) / s1).astype(np.int64)
+        inside = ((c >= 0) & (c < span1)).all(axis=1)
+        out[inside] = self._holds(occ1, self._code(c[inside], span1))
+        rest = np.flatnonzero(~out)
+        if rest.size:
+            s2, span2, occ2 = self._grid(1)
+            c = np.floor((Q[rest] - self.lo) / s2).astype(np.int64)
+            inside = ((c >= 1) & (c < span2 - 1)).all(axis=1)  # outer cells are 3 cubes from P
+            rest, c = rest[inside], c[inside]
+            code = self._code(c, span2)
+            found = np.zeros(rest.size, bool)
+            for off in (_OFFSETS[:, 0] * span2[1] + _OFFSETS[:, 1]) * span2[2] + _OFFSETS[:, 2]:
+                todo = np.flatnonzero(~found)
+                if todo.size == 0:
+                    break
+                found[todo] = self._holds(occ2, code[todo] + off)
+            out[rest] = found
+        return out
+
+
+#: Grids of up to this many cubes are dense boolean arrays (32 MB); larger ones sorted codes.
+_DENSE_CUBES = 1 << 25
+#: The 3x3x3 block around a cube, its own cube first.
+_OFFSETS = np.array(sorted(((i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)),
+                           key=lambda o: abs(o[0]) + abs(o[1]) + abs(o[2])), np.int64)
 
 
 def _members_bound(P: np.ndarray, groups: "_Groups", ub_reps: np.ndarray) -> np.ndarray:
@@ -1074,13 +1201,22 @@ class _InterpolateToO:
         self.so, self.ends, self.run = so, ends, run
         self.ub_reps: list[np.ndarray] = []
 
+    def _certified(self, X: np.ndarray) -> np.ndarray:
+        """(len(X),) bool: certified within the run's floor of ``o``'s vertices (all False without a floor)."""
+        if self.run.floor is None:
+            return np.zeros(X.shape[0], bool)
+        return self.so.cubes(self.run.floor).near(X)
+
     def representatives(self) -> None:
         R = np.concatenate([P[g.reps] for P, g in self.ends])
         probe = np.zeros(R.shape[0], bool)
         probe[::PROBE] = True  # a thin probe first: far nodes are rejected without the bulk
         ub = np.empty(R.shape[0])
-        ub[probe] = self.so.feed_max(R[probe], self.run)
-        ub[~probe] = self.so.feed_max(R[~probe], self.run)
+        near = self._certified(R)
+        ub[near] = self.run.floor if near.any() else 0.0
+        self.run.skip(ub[near])
+        for part in (probe & ~near, ~probe & ~near):
+            ub[part] = self.so.feed_max(R[part], self.run)
         start = 0
         for _P, g in self.ends:
             self.ub_reps.append(ub[start:start + g.reps.shape[0]])
@@ -1090,7 +1226,14 @@ class _InterpolateToO:
         pieces = []
         for (P, g), ub_reps in zip(self.ends, self.ub_reps):
             if g.members.size:
-                pieces.append(P[g.members[_members_bound(P, g, ub_reps) > self.run.value]])
+                ub = _members_bound(P, g, ub_reps)
+                live = ub > self.run.threshold
+                self.run.skip(ub[~live])
+                X = P[g.members[live]]
+                near = self._certified(X)
+                if near.any():
+                    self.run.skip(np.full(1, self.run.floor))
+                pieces.append(X[~near])
         if pieces:
             self.so.feed_max(np.concatenate(pieces), self.run)
 
@@ -1109,13 +1252,21 @@ class _OToInterpolate:
         (Pf, gf), (Pl, gl) = ends
         self.motion = motion
         self.P = np.concatenate([Pf, Pl])
-        reps = np.concatenate([gf.reps, gl.reps + Pf.shape[0]])
         self.Q = so.vertices
-        ub_reps = np.asarray(cKDTree(self.P[reps]).query(self.Q[groups.reps], k=1, workers=WORKERS)[0])
-        idx = np.concatenate([groups.reps, groups.members])
-        ub = np.concatenate([ub_reps, _members_bound(self.Q, groups, ub_reps)]) if groups.members.size else ub_reps
-        keep = ub > run.value
-        idx, ub = idx[keep], ub[keep]
+        if run.floor is not None:  # certifying: the vertices near an advected vertex need no bound
+            near = _Cubes(self.P, run.floor).near(self.Q)
+            if near.any():
+                run.skip(np.full(1, run.floor))
+            idx = np.flatnonzero(~near)
+            ub = np.full(idx.size, np.inf)  # the chunks bound them (nearest advected vertices)
+        else:
+            reps = np.concatenate([gf.reps, gl.reps + Pf.shape[0]])
+            ub_reps = np.asarray(cKDTree(self.P[reps]).query(self.Q[groups.reps], k=1, workers=WORKERS)[0])
+            idx = np.concatenate([groups.reps, groups.members])
+            ub = np.concatenate([ub_reps, _members_bound(self.Q, groups, ub_reps)]) if groups.members.size else ub_reps
+            keep = ub > run.threshold
+            run.skip(ub[~keep])
+            idx, ub = idx[keep], ub[keep]
         order = np.argsort(-ub, kind="stable")
         self.idx, self.ub, self.pos = idx[order], ub[order], 0
         self.run, self.sf, self.sl = run, sf, sl
@@ -1128,7 +1279,8 @@ class _OToInterpolate:
         while self.pos < stop:
             ci, cu = self.idx[self.pos:self.pos + _CHUNK], self.ub[self.pos:self.pos + _CHUNK]
             self.pos += _CHUNK
-            live = cu > self.run.value
+            live = cu > self.run.threshold
+            self.run.skip(cu[~live])
             if not live.any():
                 self.pos = self.idx.size  # sorted by bound: nothing further can beat the maximum
                 return
@@ -1148,20 +1300,26 @@ class _OToInterpolate:
             run.add(dv[:, 0])
             return
         ub = np.minimum(ub, dv[:, 0])
-        open_ = np.flatnonzero(ub > run.value)
+        live = ub > run.threshold
+        run.skip(ub[~live])
+        open_ = np.flatnonzero(live)
         if open_.size == 0:
             return
         Qs, ub = Qs[open_], np.minimum(ub[open_], mesh.ring_distances(Qs[open_], near[open_]))
-        todo = np.flatnonzero(ub > run.value)
+        live = ub > run.threshold
+        run.skip(ub[~live])
+        todo = np.flatnonzero(live)
         todo = todo[np.argsort(-ub[todo], kind="stable")]
         pos, size = 0, _FIRST_BATCH  # small batches first: the maximum rises before the bulk is resolved
         while pos < todo.size:
             batch = todo[pos:pos + size]
-            pos, size = pos + size, min(2 * size, _BATCH)
-            batch = batch[ub[batch] > run.value]
-            if batch.size == 0:
+            live = ub[batch] > run.threshold
+            if not live.any():  # sorted by bound: nothing further can beat the maximum
+                run.skip(ub[todo[pos:]])
                 break
-            run.add(mesh.exact(Qs[batch], ub[batch], tree))
+            run.skip(ub[batch[~live]])
+            pos, size = pos + size, min(2 * size, _BATCH)
+            run.add(mesh.exact(Qs[batch[live]], ub[batch[live]], tree))
 
 
 class _Union:

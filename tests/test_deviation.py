@@ -210,6 +210,44 @@ def test_early_reject_decides_like_the_full_computation(spheres):
                 assert bound < got.value <= full.value
 
 
+def test_certify_decides_like_the_full_computation_and_bounds_it(spheres):
+    """``certify``: the same decision against the bound; an inexact value within the bound is an upper bound."""
+    comps, clouds, surfaces, plan, motion, h = spheres
+    for o, t in ((1, 0.5), (1, 0.3), (0, 0.6), (2, 0.2), (1, 0.9)):
+        full = dv.surface_deviation(surfaces, o, 0, 2, motion, t)
+        for bound in (0.0, 0.5 * full.value, full.value, 1.5 * full.value + 1e-3, 3 * full.value + CELL):
+            got = dv.surface_deviation(surfaces, o, 0, 2, motion, t, bound=bound, certify=True)
+            assert (got.value > bound) == (full.value > bound), (o, t, bound)
+            if got.exact:
+                assert got.value == full.value
+            elif got.value > bound:
+                assert bound < got.value <= full.value
+            else:
+                assert full.value <= got.value <= bound
+
+
+def test_cube_certificates_are_within_the_bound():
+    """_Cubes.near: every certified point is within the bound of the set (brute force), most near ones are."""
+    rng = np.random.default_rng(3)
+    P = rng.normal(size=(3000, 3)) * [10.0, 10.0, 0.2]  # a noisy sheet
+    Q = P[rng.choice(3000, 2000)] + rng.normal(scale=0.6, size=(2000, 3))
+    from scipy.spatial import cKDTree
+
+    d = cKDTree(P).query(Q)[0]
+    for bound in (0.5, 1.0, 2.0, 4.0):
+        for dense in (True, False):
+            old = dv._DENSE_CUBES
+            dv._DENSE_CUBES = old if dense else 0  # the sorted-codes path of large grids too
+            try:
+                near = dv._Cubes(P, bound).near(Q)
+            finally:
+                dv._DENSE_CUBES = old
+            assert (d[near] <= bound).all()
+            if bound >= 2.0:
+                assert near.sum() > 0.5 * (d <= bound).sum()
+    assert not dv._Cubes(P, 1.0).near(P + 1000.0).any()  # far away, outside the grid
+
+
 def test_read_only_inputs_work():
     comp = _component(_field(), 12.0)
     other = _component(_field(), 14.0)

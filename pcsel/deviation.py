@@ -136,6 +136,7 @@ from .errors import ParameterError
 from .transport import TransportPlan
 
 __all__ = ["Deviation", "Motion", "CloudMotion", "Probe", "cloud_motion", "window_probe", "probe_bound",
+           "ball_neighbours", "vertex_neighbours",
            "Surface", "Surfaces", "default_radius", "window_motion", "surface_deviation", "closest_on_triangles", "MEDIAN_NEIGHBOURS", "IDW_POINTS", "GROUP_EDGES", "PHONG"]
 
 #: Every ``PROBE_STRIDE``-th vertex of a window's ends is probed before its full motion (:class:`Probe`).
@@ -449,6 +450,7 @@ class Surface:
         self._ring: tuple[np.ndarray, np.ndarray] | None = None
         self._groups: _Groups | None = None
         self._cubes: dict[float, _Cubes] = {}
+        self._longest: np.ndarray | None = None
 
     def cubes(self, bound: float) -> "_Cubes":
         """:class:`_Cubes` of the vertices at ``bound`` (cached per bound)."""
@@ -489,6 +491,13 @@ class Surface:
             v, t = self.vertices, self.triangles
             self._fnormals = _cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
         return self._fnormals
+
+    @property
+    def longest_edges(self) -> np.ndarray:
+        """(T,) float64: the longest edge of every triangle (cached)."""
+        if self._longest is None:
+            self._longest = _longest_edges(self.vertices, self.triangles)
+        return self._longest
 
     @property
     def vertex_normals(self) -> np.ndarray:
@@ -669,14 +678,30 @@ def _barycentric(A: np.ndarray, B: np.ndarray, plan: TransportPlan) -> tuple[np.
     return da, db
 
 
-def _median_smooth(P: np.ndarray, d: np.ndarray, radius: float, tree: cKDTree) -> np.ndarray:
+def ball_neighbours(P: np.ndarray, radius: float) -> np.ndarray:
+    """(n, k) int: the points of ``P`` within ``radius`` of each point, nearest first, padded with ``n``.
+
+    A property of one cloud and radius: a caller keeps it across windows (:class:`CloudMotion`).
+    """
+    n = P.shape[0]
+    tree = cKDTree(P)
+    k = min(n, 2 * MEDIAN_NEIGHBOURS)
+    while True:  # one query, repeated with a larger k only when some ball holds more than k points
+        _, idx = tree.query(P, k=k, distance_upper_bound=radius)
+        idx = np.asarray(idx).reshape(n, k)
+        if k >= n or not (idx[:, -1] < n).any():
+            break
+        k = min(n, 2 * k)
+    width = max(1, int((idx < n).sum(axis=1).max()))
+    return np.ascontiguousarray(idx[:, :width], dtype=np.int32)
+
+
+def _median_smooth(P: np.ndarray, d: np.ndarray, radius: float, neighbours: np.ndarray | None = None) -> np.ndarray:
     """Component-wise median of ``d`` over the points of ``P`` within ``radius`` of each point (step 3)."""
     n = P.shape[0]
-    counts = tree.query_ball_point(P, radius, return_length=True)
-    k = int(min(n, max(1, counts.max())))
-    if k == 1:
+    idx = ball_neighbours(P, radius) if neighbours is None else neighbours
+    if idx.shape[1] == 1:
         return d.copy()
-    _, idx = tree.query(P, k=k, distance_upper_bound=radius)
     vals = np.concatenate([d, np.full((1, 3), np.nan)])[idx]  # (n, k, 3); missing neighbours -> NaN
     vals.sort(axis=1)                                         # NaN last
     cnt = np.maximum((idx < n).sum(axis=1), 1)                # the point itself is always there
@@ -685,12 +710,25 @@ def _median_smooth(P: np.ndarray, d: np.ndarray, radius: float, tree: cKDTree) -
     return 0.5 * (vals[rows, lo] + vals[rows, hi])
 
 
+def vertex_neighbours(P: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(dist, idx)``, (len(V), k): the :data:`IDW_POINTS` nearest points of ``P`` of every vertex of ``V``.
+
+    A property of one node (its mesh and its dense cloud): a caller keeps it
+    across windows (:class:`CloudMotion`).
+    """
+    k = min(IDW_POINTS, P.shape[0])
+    dist, idx = cKDTree(P).query(V, k=k, workers=WORKERS)
+    return np.asarray(dist).reshape(V.shape[0], k), np.asarray(idx, dtype=np.int32).reshape(V.shape[0], k)
+
+
 def _idw(tree: cKDTree, disp: np.ndarray, V: np.ndarray) -> np.ndarray:
     """Displacement at every point of ``V``: inverse-distance weights over its nearest cloud points."""
     k = min(IDW_POINTS, tree.n)
     dist, idx = tree.query(V, k=k, workers=WORKERS)
-    dist = dist.reshape(V.shape[0], k)
-    idx = idx.reshape(V.shape[0], k)
+    return _idw_weights(np.asarray(dist).reshape(V.shape[0], k), np.asarray(idx).reshape(V.shape[0], k), disp)
+
+
+def _idw_weights(dist: np.ndarray, idx: np.ndarray, disp: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore"):
         w = 1.0 / dist
     on = ~np.isfinite(w).all(axis=1)  # on a cloud point: that point alone
@@ -766,8 +804,21 @@ def _snap(src: Surface, disp: np.ndarray, dst: Surface, sign: float) -> tuple[np
     return target, fn
 
 
-def _vertex_displacements(P: np.ndarray, step: np.ndarray, ok: np.ndarray, V: np.ndarray) -> np.ndarray:
-    """Displacement of every vertex: inverse-distance weights over the nearest cloud points with ``ok``."""
+def _vertex_displacements(P: np.ndarray, step: np.ndarray, ok: np.ndarray, V: np.ndarray,
+                          near: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """Displacement of every vertex: inverse-distance weights over the nearest cloud points with ``ok``.
+
+    ``near``: :func:`vertex_neighbours` of ``V`` in ``P`` (all points); a vertex
+    whose nearest points all have ``ok`` keeps them, the others are queried
+    among the ``ok`` points only -- the same neighbours either way.
+    """
+    if near is not None and near[1].shape[1] == min(IDW_POINTS, P.shape[0]):
+        dist, idx = near
+        redo = np.flatnonzero(~ok[idx].all(axis=1)) if ok.any() and not ok.all() else np.zeros(0, np.int64)
+        out = _idw_weights(dist, idx, step)
+        if redo.size:
+            out[redo] = _vertex_displacements(P, step, ok, V[redo])
+        return out
     if ok.any() and not ok.all():
         P, step = P[ok], step[ok]
     return _idw(cKDTree(P), step, V)
@@ -826,8 +877,8 @@ def window_motion(mesh_f, mesh_l, A, B, plan: TransportPlan, *, radius: float,
         cf, cl = _CloudView(sf), _CloudView(sl)
         return Motion(cl.nearest(sf.vertices + _vertex_displacements(A, step_a, ok_a, sf.vertices)),
                       cf.nearest(sl.vertices + _vertex_displacements(B, step_b, ok_b, sl.vertices)))
-    disp_f = _vertex_displacements(A, step_a, ok_a, sf.vertices)
-    disp_l = _vertex_displacements(B, step_b, ok_b, sl.vertices)
+    disp_f = _vertex_displacements(A, step_a, ok_a, sf.vertices, cm.vertex_neighbours(0))
+    disp_l = _vertex_displacements(B, step_b, ok_b, sl.vertices, cm.vertex_neighbours(1))
     target_f, nf = _snap(sf, disp_f, sl, cm.sign)
     target_l, nl = _snap(sl, disp_l, sf, cm.sign)
     bend_f = _bend(sf.vertices, sf.vertex_normals, target_f, nf) if PHONG else None
@@ -856,24 +907,40 @@ class CloudMotion:
         on ``c_l``): a property of a node and its cloud, so a caller can keep
         it across windows (:meth:`Surface.closest`); a callable is asked only
         when its direction is computed; computed here when not given.
+    neighbours_a, neighbours_b : (n, k), (m, k) int ndarray, or a callable returning it, optional
+        :func:`ball_neighbours` of ``A`` (of ``B``) at ``radius``: likewise a
+        property of a node's cloud that a caller can keep across windows.
+    vertex_neighbours_a, vertex_neighbours_b : (dist, idx) tuple, or a callable returning it, optional
+        :func:`vertex_neighbours` of ``c_f``'s vertices in ``A`` (of ``c_l``'s in ``B``).
     """
 
     def __init__(self, mesh_f, mesh_l, A, B, plan: TransportPlan, *, radius: float,
-                 normals_a: np.ndarray | None = None, normals_b: np.ndarray | None = None) -> None:
+                 normals_a: np.ndarray | None = None, normals_b: np.ndarray | None = None,
+                 neighbours_a: np.ndarray | None = None, neighbours_b: np.ndarray | None = None,
+                 vertex_neighbours_a=None, vertex_neighbours_b=None) -> None:
         self.sf, self.sl = _as_surface(mesh_f), _as_surface(mesh_l)
         self.A, self.B = _cloud_array(A, "A"), _cloud_array(B, "B")
         self.plan, self.radius = plan, float(radius)
         self._normals = [normals_a, normals_b]
+        self._neighbours = [neighbours_a, neighbours_b]
+        self._vertex_neighbours = [vertex_neighbours_a, vertex_neighbours_b]
         self._bary: tuple | None = None
         self._steps: list = [None, None]
         self.clouds = self.sf.is_cloud or self.sl.is_cloud
         self.sign: float | None = None
 
+    def vertex_neighbours(self, side: int):
+        """:func:`vertex_neighbours` of one end's vertices in its cloud, when the caller keeps them (else None)."""
+        got = self._vertex_neighbours[side]
+        return got() if callable(got) else got
+
     def _displacement(self, side: int) -> np.ndarray:
         if self._bary is None:
             self._bary = _barycentric(self.A, self.B, self.plan)
         P = self.A if side == 0 else self.B
-        return _median_smooth(P, self._bary[side], self.radius, cKDTree(P))
+        nb = self._neighbours[side]
+        nb = nb() if callable(nb) else nb
+        return _median_smooth(P, self._bary[side], self.radius, nb)
 
     def _step(self, side: int) -> tuple[np.ndarray, np.ndarray]:
         if self._steps[side] is None:
@@ -948,7 +1015,8 @@ def window_probe(clouds: CloudMotion, *, forward: bool = True, stride: int | Non
     step, ok = clouds.forward() if forward else clouds.backward()
     idx = np.arange(0, src.vertices.shape[0], stride)
     v, vn = src.vertices[idx], src.vertex_normals[idx]
-    disp = _vertex_displacements(P, step, ok, v)
+    near = clouds.vertex_neighbours(0 if forward else 1)
+    disp = _vertex_displacements(P, step, ok, v, None if near is None else (near[0][idx], near[1][idx]))
     target, n, bad, _ = _snap_points(v, vn, disp, dst, clouds.sign)
     keep = ~bad
     bend = _bend(v[keep], vn[keep], target[keep], n[keep]) if PHONG else None
@@ -976,7 +1044,7 @@ def _edge_bounds(s: Surface, target: np.ndarray, bend: np.ndarray | None) -> np.
     An edge at ``s`` is ``(1 - s) e0 + s e1 + s (1 - s) eb`` (rest, target, bend),
     no longer than ``max(|e0|, |e1|) + |eb| / 4``.
     """
-    out = np.maximum(_longest_edges(s.vertices, s.triangles), _longest_edges(target, s.triangles))
+    out = np.maximum(s.longest_edges, _longest_edges(target, s.triangles))
     if bend is not None:
         out += 0.25 * _longest_edges(bend, s.triangles)
     return out

@@ -130,15 +130,30 @@ def format_bytes(n: float) -> str:
     return f"{n:.1f} EiB"  # pragma: no cover
 
 
-def available_memory() -> int:
-    """Bytes of memory available now (``MemAvailable``), else physical memory (the one place asked)."""
-    import os
+#: Seconds a reading of the available memory is reused (the transport solver asks once per plan).
+MEMORY_READING_S = 0.25
+_memory_reading: tuple[float, int] | None = None
 
+
+def available_memory() -> int:
+    """Bytes of memory available now (``MemAvailable``), else physical memory (the one place asked).
+
+    A reading is reused for :data:`MEMORY_READING_S` seconds.
+    """
+    import os
+    import time
+
+    global _memory_reading
+    now = time.monotonic()
+    if _memory_reading is not None and 0.0 <= now - _memory_reading[0] < MEMORY_READING_S:
+        return _memory_reading[1]
     try:
         with open("/proc/meminfo", encoding="ascii") as fh:
             for line in fh:
                 if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
+                    value = int(line.split()[1]) * 1024
+                    _memory_reading = (now, value)
+                    return value
     except (OSError, ValueError, IndexError):
         pass
     try:

@@ -29,11 +29,17 @@ _LAZY = {
     "transport_plan": ("transport", "transport_plan"),
     "TransportPlan": ("transport", "TransportPlan"),
     "hausdorff": ("hausdorff", "hausdorff"),
+    "surfaces": ("surfaces", None),
+    "Parametric": ("surfaces", "Parametric"),
+    "Implicit": ("surfaces", "Implicit"),
+    "BezierPatch": ("surfaces", "BezierPatch"),
+    "BezierTriangle": ("surfaces", "BezierTriangle"),
 }
 
 __all__ = [
     "select", "Selection", "Volume", "read_volume", "datasets",
     "mcf_distance", "transport_plan", "TransportPlan", "hausdorff",
+    "surfaces", "Parametric", "Implicit", "BezierPatch", "BezierTriangle",
     "PcselError", "InputError", "ParameterError", "SolverError", "__version__",
 ]
 

@@ -3,8 +3,9 @@
 :func:`resolve_input` accepts a 3-D array or :class:`~pcsel.isosurface.Volume`
 (an isovalue sweep), a volume file, a built-in data set name, a folder of
 volumes (a time series with one isovalue), a folder of meshes / point clouds,
-or an in-memory list of levels. This module is the one place that decides
-what an input is. Its :class:`InputSet` gives everything the rest of a run
+or an in-memory list of levels (numpy clouds and meshes, Open3D geometry and
+analytic surfaces -- the last two made numpy here, :mod:`pcsel.surfaces`). This
+module is the one place that decides what an input is. Its :class:`InputSet` gives everything the rest of a run
 needs of the input, worked out once:
 
 - a *builder* per level: a callable ``(min_area) -> (components,
@@ -33,7 +34,7 @@ from .errors import InputError, ParameterError, check_int
 from .io import CLOUD_SUFFIXES, MESH_SUFFIXES, check_volume_memory, list_folder, memory_limit, read_surface_file, read_volume, volume_suffix
 from .isosurface import Volume, isosurface_mesh
 from .level import sweep_isovalues
-from .options import LevelOptions, ReadOptions
+from .options import MAX_COORDINATE, LevelOptions, ReadOptions
 
 __all__ = ["InputSet", "VolumeLevel", "FrameLevel", "resolve_input", "level_components"]
 
@@ -99,6 +100,11 @@ class InputSet:
 
 
 def _as_volume(obj, spacing, where: str = "<array>") -> Volume:
+    """``obj`` as a Volume; a masked array's masked voxels become NaN (see :func:`_mask_note`)."""
+    if isinstance(obj, Volume) and isinstance(obj.data, np.ma.MaskedArray):
+        obj = replace(obj, data=_unmasked(obj.data))
+    elif isinstance(obj, np.ma.MaskedArray):
+        obj = _unmasked(obj)
     if isinstance(obj, Volume):
         arr = np.asarray(obj.data)
     else:
@@ -116,13 +122,48 @@ def _as_volume(obj, spacing, where: str = "<array>") -> Volume:
     return Volume(arr, (1.0, 1.0, 1.0) if spacing is None else spacing)
 
 
-def _check_volume(volume: Volume, max_memory, loaded: bool) -> None:
-    """Refuse volumes marching cubes cannot use (1 voxel thick) or that would not fit in memory."""
+def _unmasked(arr: np.ma.MaskedArray) -> np.ndarray:
+    """A masked array's data with its masked voxels NaN (float64 unless it is already floating)."""
+    if not np.ma.getmask(arr).any():
+        return np.ma.getdata(arr)
+    if arr.dtype.kind != "f":
+        arr = arr.astype(np.float64)
+    return np.ma.filled(arr, np.nan)
+
+
+def _mask_note(obj, where: str) -> str | None:
+    """A note when ``obj`` (or a Volume's data) is a masked array with masked voxels: they are NaN."""
+    data = obj.data if isinstance(obj, Volume) else obj
+    if not isinstance(data, np.ma.MaskedArray):
+        return None
+    masked = int(np.count_nonzero(np.ma.getmaskarray(data)))
+    if not masked:
+        return None
+    return (f"{where}: {masked} of {data.size} voxels are masked (numpy masked array); the mask is kept: "
+            f"they are read as NaN, so no surface passes through a cell that touches one.")
+
+
+def _check_volume(volume: Volume, max_memory, loaded: bool, spacing=None) -> None:
+    """Refuse volumes marching cubes cannot use (1 voxel thick), that would not fit in memory, or
+    whose grid reaches beyond +-MAX_COORDINATE (``spacing``: the user's, named if it is the cause)."""
     shape = volume.data.shape
     thin = [k for k, s in enumerate(shape) if s < 2]
     if thin:
         raise InputError(f"{volume.source}: the volume {'x'.join(map(str, shape))} is 1 voxel thick along "
                          f"array axis {thin[0]}; isosurfaces need at least 2 voxels along every axis.")
+    sp, org = np.asarray(volume.spacing, np.float64), np.asarray(volume.origin, np.float64)
+    with np.errstate(over="ignore", invalid="ignore"):
+        far = float(np.max(np.maximum(np.abs(org), np.abs(org + sp * (np.asarray(shape) - 1)))))
+    if not far <= MAX_COORDINATE:
+        dims = "x".join(map(str, shape))
+        if spacing is not None:
+            raise ParameterError(f"The 'spacing' parameter of select must keep the {dims} grid within "
+                                 f"+-{MAX_COORDINATE:g} world units (cell areas and squared distances overflow "
+                                 f"beyond). Got {','.join(f'{v:g}' for v in spacing)!r} instead.")
+        raise InputError(f"{volume.source}: the voxel spacing {tuple(volume.spacing)} and origin "
+                         f"{tuple(volume.origin)} put the {dims} grid at up to {far:.3g} world units; pcsel needs "
+                         f"coordinates within +-{MAX_COORDINATE:g} (cell areas and squared distances overflow "
+                         f"beyond): give 'spacing'.")
     check_volume_memory(shape, volume.data.dtype, volume.source, max_memory, loaded=loaded)
 
 
@@ -222,22 +263,35 @@ class FrameLevel:
     read_kw: dict
     expect: tuple
     _volume: Volume | None = None
+    #: the series' first volume's dtype, and this frame's as read (shared copies may be float32)
+    first_dtype: str | None = None
+    dtype: str | None = None
 
     def volume(self) -> Volume:
         """The frame's volume (read on first use, checked against the series' first)."""
         if self._volume is None:
             self._volume = _read_frame(self.path, self.read_kw, self.expect)
+        if self.dtype is None:
+            self.dtype = self._volume.data.dtype.name
         return self._volume
 
     def on(self, volume: Volume | None) -> "FrameLevel":
         """The same level on another copy of its volume (None: read it again where it runs)."""
-        return FrameLevel(self.path, self.isovalue, self.read_kw, self.expect, volume)
+        if self.dtype is None:  # the dtype of the file as read, before a shared copy converts it
+            self.volume()
+        return FrameLevel(self.path, self.isovalue, self.read_kw, self.expect, volume, self.first_dtype, self.dtype)
 
     def __call__(self, min_area: float):
         vol = self.volume()
-        note = _nan_note(vol)
+        notes = [n for n in (_nan_note(vol), self._dtype_note()) if n]
         comps, dropped = level_components(vol, self.isovalue, min_area)
-        return comps, dropped, [note] if note else []
+        return comps, dropped, notes
+
+    def _dtype_note(self) -> str | None:
+        if self.first_dtype is None or self.dtype == self.first_dtype:
+            return None
+        return (f"{self.path}: dtype {self.dtype}, unlike the series' first volume ({self.first_dtype}); "
+                f"the one isovalue {self.isovalue:g} is applied to its values as they are.")
 
 
 def _surface_builder(files: Sequence[Path]):
@@ -330,11 +384,14 @@ def _resolve(source, levels, isovalues, value_range, isovalue, read: ReadOptions
         if len(source) == 0:
             raise InputError("<levels>: the list of levels is empty.")
         if all(isinstance(s, Volume) or _ndim(s) == 3 for s in source):
+            masks = [n for n in (_mask_note(s, f"<volume {i}>") for i, s in enumerate(source)) if n]
             vols = [_as_volume(s, read.spacing, f"<volume {i}>") for i, s in enumerate(source)]
-            return _series_input(vols, isovalue, levels, isovalues, max_memory)
+            return _series_input(vols, isovalue, levels, isovalues, max_memory, masks, read.spacing)
         _no_sweep(levels, isovalues, value_range, isovalue, "a list of surfaces")
-        notes = _in_memory_notes(source)  # here, not in the builders: those may run in other processes
-        items = list(source)
+        # Open3D geometries and analytic surfaces (pcsel.surfaces) become numpy here: only arrays
+        # cross processes, and the cache fingerprints their content
+        items, notes = _in_memory_levels(list(source))
+        notes = _in_memory_notes(items) + notes  # here, not in the builders: those may run in other processes
 
         def item_fps():
             return [fingerprint_bytes(b"surfaces", str(i).encode(), _hash_item(item).encode())
@@ -366,24 +423,26 @@ def _resolve(source, levels, isovalues, value_range, isovalue, read: ReadOptions
             raise InputError(f"{path}: one surface file is one level; give a folder of meshes / point clouds "
                              f"(one level per file, or per sub-folder).")
         vol = read_volume(path, **read_kw)
-        _check_volume(vol, max_memory, loaded=True)
+        _check_volume(vol, max_memory, loaded=True, spacing=read.spacing)
         return _volume_input(vol, str(path), levels, isovalues, value_range, isovalue,
                              base=lambda: "file:" + fingerprint_path(path) + ":" + repr(read.key()))
+    mask = _mask_note(source, "<array>")
     vol = _as_volume(source, read.spacing)
-    _check_volume(vol, max_memory, loaded=True)
+    _check_volume(vol, max_memory, loaded=True, spacing=read.spacing)
     return _volume_input(vol, "<array>", levels, isovalues, value_range, isovalue,
-                         base=lambda: "volume:" + fingerprint_volume(vol))
+                         base=lambda: "volume:" + fingerprint_volume(vol), notes=[mask] if mask else [])
 
 
-def _series_input(vols: list[Volume], isovalue, levels, isovalues, max_memory) -> InputSet:
-    """An in-memory time series of volumes at one isovalue."""
+def _series_input(vols: list[Volume], isovalue, levels, isovalues, max_memory, notes=None,
+                  spacing=None) -> InputSet:
+    """An in-memory time series of volumes at one isovalue (``notes``: what is known of them already)."""
     iso = _time_series_isovalue(isovalue, levels, isovalues, "<volumes>")
-    notes = []
+    notes = list(notes or [])
     for i, v in enumerate(vols):
         if (v.data.shape, v.spacing) != (vols[0].data.shape, vols[0].spacing):
             raise InputError(f"<volume {i}>: shape {v.data.shape} / spacing {v.spacing} differ from "
                              f"the series' first volume ({vols[0].data.shape} / {vols[0].spacing}).")
-        _check_volume(v, max_memory, loaded=True)
+        _check_volume(v, max_memory, loaded=True, spacing=spacing)
         note = _nan_note(v)
         if note:
             notes.append(note)
@@ -402,39 +461,73 @@ def _folder_input(path: Path, levels, isovalues, value_range, isovalue, read: Re
     folder = list_folder(path)
     read_kw = read.read_kw()
 
-    def fps(kind: str, iso):
+    def fps(kind: str, iso, *extra: bytes):
         return [fingerprint_bytes(kind.encode(), repr(float(value)).encode(), repr(read.key()).encode(),
-                                  repr(iso).encode(), *(fingerprint_path(f).encode() for f in files))
+                                  repr(iso).encode(), *extra, *(fingerprint_path(f).encode() for f in files))
                 for value, _where, files in folder.levels]
     if folder.kind == "time-series":
         iso = _time_series_isovalue(isovalue, levels, isovalues, str(path))
         first = read_volume(folder.levels[0][2][0], **read_kw)
-        _check_volume(first, max_memory=read.max_memory, loaded=True)
+        _check_volume(first, max_memory=read.max_memory, loaded=True, spacing=read.spacing)
         expect = (first.data.shape, first.spacing)
-        builders = [FrameLevel(files[0], iso, read_kw, expect) for _, _, files in folder.levels]
+        dtype = first.data.dtype.name
+        builders = [FrameLevel(files[0], iso, read_kw, expect, first_dtype=dtype) for _, _, files in folder.levels]
         builders[0]._volume = first
 
         def volumes():  # the same reads as the level builders' (each file once per run)
             return [b.volume() for b in builders]
+        # the first volume's dtype is in every level's key: a level's notes compare its dtype with it
         return InputSet("time-series", str(path), [v for v, _, _ in folder.levels],
                         [s for _, s, _ in folder.levels], builders, first.cell_size, first.cell_size ** 2,
-                        [], [iso] * len(builders), lambda: fps("time-series", iso), volumes)
+                        list(folder.notes), [iso] * len(builders),
+                        lambda: fps("time-series", iso, dtype.encode()), volumes)
     _no_sweep(levels, isovalues, value_range, isovalue, "a folder of surfaces")
     return InputSet("surfaces", str(path), [v for v, _, _ in folder.levels],
                     [s for _, s, _ in folder.levels],
-                    [_surface_builder(files) for _, _, files in folder.levels], 1.0, 0.0, [], None,
+                    [_surface_builder(files) for _, _, files in folder.levels], 1.0, 0.0, list(folder.notes), None,
                     lambda: fps("surfaces", None))
 
 
+def _in_memory_levels(source: list) -> tuple[list, list[str]]:
+    """The levels with their Open3D geometries and surfaces as numpy (:func:`pcsel.surfaces.level_parts`)."""
+    from .surfaces import is_open3d, is_surface
+
+    def foreign(obj):
+        return is_open3d(obj) or is_surface(obj)
+
+    if not any(foreign(p) for item in source
+               for p in (item if isinstance(item, list) and _ndim(item) != 2 else [item])):
+        return source, []
+    from .surfaces import level_parts
+
+    return level_parts(source)
+
+
 def _hash_item(item) -> str:
-    """Content hash of an in-memory level: a cloud, a mesh tuple, a Component or a list of those."""
+    """Content hash of an in-memory level: a cloud, a mesh tuple, a Component or a list of those.
+
+    Clouds and mesh vertices are hashed as float64, triangles as int64 -- the
+    values the builder uses -- so the same data in other dtypes (Open3D's
+    int32 triangles, float32 tensors) has the same key.
+    """
     if isinstance(item, Component):
         return "C" + fingerprint_array(item.vertices) + fingerprint_array(item.triangles) + repr(item.area)
     if isinstance(item, tuple):
+        if len(item) == 2:
+            return ("T(" + _hash_item(item[0]) + ",A"
+                    + fingerprint_array(_canonical(item[1], np.int64, np.integer)) + ")")
         return "T(" + ",".join(_hash_item(x) for x in item) + ")"
     if isinstance(item, list):
         return "L[" + ",".join(_hash_item(x) for x in item) + "]"
-    return "A" + fingerprint_array(np.asarray(item))
+    return "A" + fingerprint_array(_canonical(item, np.float64, np.number))
+
+
+def _canonical(obj, dtype, kind) -> np.ndarray:
+    """``obj`` as ``dtype`` when it is an array of that kind of number (else as it is, for the builder to refuse)."""
+    arr = np.asarray(obj)
+    if np.issubdtype(arr.dtype, kind) and not np.iscomplexobj(arr) and arr.dtype != dtype:
+        return arr.astype(dtype)
+    return arr
 
 
 def _in_memory_notes(source) -> list[str]:
@@ -465,8 +558,10 @@ def _ndim(obj) -> int:
         return -1
 
 
-def _volume_input(volume: Volume, source: str, levels, isovalues, value_range, isovalue, *, base) -> InputSet:
-    """An isovalue sweep of one volume; ``base()``: the content hash of the volume (or its file)."""
+def _volume_input(volume: Volume, source: str, levels, isovalues, value_range, isovalue, *, base,
+                  notes=()) -> InputSet:
+    """An isovalue sweep of one volume; ``base()``: the content hash of the volume (or its file);
+    ``notes``: what is known of the input already (a masked array's mask)."""
     if isovalue is not None:
         if isovalues is not None or levels is not None:
             raise ParameterError("Give 'isovalue' (one level) or 'levels'/'isovalues' to select, not both.")
@@ -476,7 +571,8 @@ def _volume_input(volume: Volume, source: str, levels, isovalues, value_range, i
             raise ParameterError(f"The 'isovalue' parameter of select must be a finite number. "
                                  f"Got {isovalue!r} instead.") from None
     vals = _sweep_values(volume, levels, isovalues, value_range)
-    notes = [n for n in [_nan_note(volume)] if n] + (_range_notes(volume, vals) if isovalues is not None else [])
+    notes = list(notes) + [n for n in [_nan_note(volume)] if n] + \
+        (_range_notes(volume, vals) if isovalues is not None else [])
 
     def fps():
         b = base()

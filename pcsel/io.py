@@ -16,12 +16,13 @@ Every failure is an :class:`~pcsel.errors.InputError` naming the file.
 
 from __future__ import annotations
 
+import contextvars
 import io
 import math
 import re
 import struct
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -29,8 +30,8 @@ import numpy as np
 from .components import Component, split_components
 from .errors import InputError, available_memory, check_memory, format_bytes
 from .isosurface import Volume
-from .level import natural_key, number_in_name
-from .options import parse_spacing
+from .level import natural_key, number_in_name, numbers_in_names
+from .options import MAX_COORDINATE, parse_spacing, resolve_byteorder
 
 __all__ = [
     "VOLUME_SUFFIXES", "MESH_SUFFIXES", "CLOUD_SUFFIXES",
@@ -39,8 +40,8 @@ __all__ = [
 ]
 
 VOLUME_SUFFIXES = (".npy", ".npz", ".raw", ".nrrd", ".nhdr", ".vti", ".nii", ".nii.gz", ".zarr")
-MESH_SUFFIXES = (".ply", ".obj", ".stl", ".off")
-CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".npy")
+MESH_SUFFIXES = (".ply", ".obj", ".stl", ".off", ".vtp", ".vtk", ".vtu")  # VTK ones: see _read_vtk
+CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".npy", ".vtp", ".vtk", ".vtu")
 
 #: Largest uncompressed array read from an .npz member, whatever the memory limit
 #: (a zip bomb is refused from its declared sizes, before anything is inflated).
@@ -238,6 +239,10 @@ def _npy_header(fh, path: Path, size: int | None):
         if nbytes > have:
             raise InputError(f"{path}: truncated .npy: its header says shape {shape} {dt} "
                              f"({nbytes} bytes) but only {have} bytes of data follow.")
+        if nbytes < have:  # arrays appended to one file, or a damaged header: never read half of it
+            raise InputError(f"{path}: the .npy file is longer than its header says: shape {shape} {dt} "
+                             f"is {nbytes} bytes, but {have} bytes of data follow (more than one array, "
+                             f"or a damaged header).")
     return shape, fortran, dt
 
 
@@ -281,8 +286,7 @@ def _read_raw(path: Path, shape, dtype, byteorder: str, max_memory) -> np.ndarra
         raise InputError(f"{path}: 'dtype' {dtype!r} is not a numpy dtype (e.g. uint8, uint16, float32).") from None
     if dt.hasobject or not (np.issubdtype(dt, np.number) or dt == bool) or np.issubdtype(dt, np.complexfloating):
         raise InputError(f"{path}: 'dtype' must be a real numeric type (e.g. uint8, float32), got {dt}.")
-    if byteorder not in ("little", "big"):
-        raise InputError(f"{path}: byte order must be 'little' or 'big', got {byteorder!r}.")
+    byteorder = resolve_byteorder(dtype, byteorder, "read_volume")  # '>f4' states its own
     dt = dt.newbyteorder("<" if byteorder == "little" else ">")
     expected = math.prod(shp) * dt.itemsize
     size = path.stat().st_size
@@ -355,8 +359,18 @@ def _whole_extent_key():
 
 
 def _read_nifti(path: Path, max_memory):
+    import logging
+
     nib = _require("nibabel", "formats", path)
-    img = nib.load(str(path))
+    log = logging.getLogger("nibabel")
+    level = log.level
+    log.setLevel(logging.ERROR)  # its "setting 0 dims to 1" fix-ups: refused below in one line instead
+    try:
+        img = nib.load(str(path))
+        with nib.openers.ImageOpener(str(path)) as fh:  # the header as written, before nibabel's fix-ups
+            pixdim = type(img.header).from_fileobj(fh, check=False)["pixdim"]
+    finally:
+        log.setLevel(level)
     shape = tuple(int(s) for s in img.shape)
     if len(shape) == 4 and shape[3] == 1:
         shape = shape[:3]
@@ -367,13 +381,15 @@ def _read_nifti(path: Path, max_memory):
     data = np.asarray(img.dataobj)
     if data.ndim == 4 and data.shape[3] == 1:
         data = data[..., 0]
-    zooms = tuple(float(z) for z in img.header.get_zooms()[:3])
+    zooms = tuple(float(z) for z in np.asarray(pixdim, dtype=np.float64)[1:4])
     return data, zooms
 
 
 def _read_zarr(path: Path, max_memory):
     zarr = _require("zarr", "formats", path)
-    arr = zarr.open_array(str(path), mode="r")
+    from .cache import local_zarr
+
+    arr = zarr.open_array(local_zarr(path, read_only=True), mode="r")
     if len(arr.shape) != 3:
         raise InputError(f"{path}: a volume must be 3-D, the zarr array has shape {tuple(arr.shape)}.")
     if np.dtype(arr.dtype).hasobject:
@@ -430,16 +446,16 @@ def read_surface_file(path: Path, min_area: float = 0.0,
     check_surface_header(path)
     try:
         if suffix in MESH_SUFFIXES:
-            verts, tris = _read_mesh(path, suffix)
+            verts, tris = _read_mesh(path, suffix, notes)
             if tris.shape[0]:
                 return _mesh_components(path, verts, tris, min_area, notes)
             if suffix == ".off":
                 raise InputError(f"{path}: the OFF file has no faces with 3 or more vertices.")
-            if suffix != ".ply":
+            if suffix not in CLOUD_SUFFIXES:
                 raise InputError(f"{path}: no triangles could be read from this {suffix} file "
                                  f"(empty, truncated or not a {suffix} file).")
             if verts.shape[0] == 0:
-                raise InputError(f"{path}: the PLY file has no vertices.")
+                raise InputError(f"{path}: the {suffix[1:].upper()} file has no vertices.")
             return [_cloud(path, verts, notes)], []
         if suffix == ".pcd":
             pts = _read_pcd(path)
@@ -447,6 +463,11 @@ def read_surface_file(path: Path, min_area: float = 0.0,
                 if pts.shape[0] == 0:
                     raise InputError(f"{path}: the PCD file has no points.")
                 return [_cloud(path, pts, notes)], []
+        if suffix == ".xyz":
+            pts = _read_xyz(path)
+            if pts.shape[0] == 0:
+                raise InputError(f"{path}: the .xyz file has no points (only blank or comment lines).")
+            return [_cloud(path, pts, notes)], []
     except OSError as exc:
         raise InputError(f"{path}: cannot read ({exc.strerror or exc}).") from None
     import open3d as o3d
@@ -462,6 +483,45 @@ def read_surface_file(path: Path, min_area: float = 0.0,
     if pts.shape[0] == 0:
         raise InputError(f"{path}: no points could be read (empty, truncated or not a {suffix} file).")
     return [_cloud(path, pts, notes)], []
+
+
+def _read_xyz(path: Path) -> np.ndarray:
+    """Points of an ``.xyz`` file: the first three numbers of every line (more -- normals,
+    colours -- are ignored); blank lines and ``#`` comments are skipped. A line with fewer than
+    three values, or values that are not numbers, is an InputError naming the line (Open3D's
+    reader skipped such lines without a word)."""
+    import warnings
+
+    text = path.read_bytes().decode("latin-1")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "input contained no data": refused by the caller
+            pts = np.loadtxt(io.StringIO(text), usecols=(0, 1, 2), comments="#", ndmin=2, dtype=np.float64)
+    except ValueError as exc:
+        for i, line in enumerate(text.splitlines(), 1):
+            tok = line.split("#", 1)[0].split()
+            if not tok:
+                continue
+            if len(tok) < 3:
+                raise InputError(f"{path}: line {i} has {len(tok)} value{'s' if len(tok) != 1 else ''} "
+                                 f"({line.strip()[:40]!r}); every .xyz line needs x y z.") from None
+            try:
+                [float(t) for t in tok[:3]]
+            except ValueError:
+                raise InputError(f"{path}: line {i} is not x y z numbers ({line.strip()[:40]!r}).") from None
+        raise InputError(f"{path}: cannot read .xyz points ({_one_line(exc)}).") from None
+    return pts.reshape(-1, 3)
+
+
+def _check_coordinates(path, pts: np.ndarray) -> None:
+    """Refuse finite coordinates beyond +-MAX_COORDINATE: their areas and squared distances overflow."""
+    if not pts.size:
+        return
+    big = float(np.max(np.abs(pts)))
+    if big > MAX_COORDINATE:
+        raise InputError(f"{path}: coordinates reach {big:.3g}; pcsel needs them within +-{MAX_COORDINATE:g} "
+                         f"(squared distances and areas overflow beyond): "
+                         f"rescale the data.")
 
 
 def _mesh_components(path: Path, verts: np.ndarray, tris: np.ndarray, min_area: float,
@@ -480,6 +540,7 @@ def _mesh_components(path: Path, verts: np.ndarray, tris: np.ndarray, min_area: 
                          f"{int((~keep).sum())} triangles using them dropped.")
         tris = tris[keep]
         verts = np.where(finite[:, None], verts, 0.0)  # unreferenced now
+    _check_coordinates(path, verts)
     return split_components(verts, tris, min_area)
 
 
@@ -498,6 +559,7 @@ def _cloud(path, pts, notes: list | None = None) -> Component:
             notes.append(f"{path}: {int((~finite).sum())} of {pts.shape[0]} points with NaN/inf "
                          f"coordinates dropped.")
         pts = pts[finite]
+    _check_coordinates(path, pts)
     return Component(pts, np.zeros((0, 3), np.int32), 0.0)
 
 
@@ -625,9 +687,37 @@ def _check_ply(path: Path, head: bytes, size: int):
 # applies), an OFF file's body as an ASCII PLY body (its OFF reader mis-reads files with
 # comments) and an OBJ file's v and f lines only.
 
-def _read_mesh(path: Path, suffix: str) -> tuple[np.ndarray, np.ndarray]:
-    """``(vertices (N, 3) float64, triangles (M, 3) int64)`` of a mesh file, or one InputError."""
-    reader = {".ply": _read_ply, ".off": _read_off, ".obj": _read_obj, ".stl": _read_stl}[suffix]
+def _read_mesh(path: Path, suffix: str, notes: list | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(vertices (N, 3) float64, triangles (M, 3) int64)`` of a mesh file, or one InputError.
+
+    Faces with fewer than 3 vertices are dropped; ``notes`` gets a line saying how many.
+    """
+    short: list = []
+    token = _SHORT_FACES.set(short)
+    try:
+        got = _read_mesh_file(path, suffix)
+    finally:
+        _SHORT_FACES.reset(token)
+    if sum(short) and notes is not None:
+        n = sum(short)
+        notes.append(f"{path}: {n} face{'s' if n > 1 else ''} with fewer than 3 vertices dropped "
+                     f"(a face needs 3 or more).")
+    return got
+
+
+#: Faces with fewer than 3 vertices that the mesh being read dropped (counted by :func:`_fan`).
+_SHORT_FACES: contextvars.ContextVar = contextvars.ContextVar("pcsel_short_faces", default=None)
+
+
+def _count_short(n: int) -> None:
+    got = _SHORT_FACES.get()
+    if got is not None and n:
+        got.append(int(n))
+
+
+def _read_mesh_file(path: Path, suffix: str) -> tuple[np.ndarray, np.ndarray]:
+    reader = {".ply": _read_ply, ".off": _read_off, ".obj": _read_obj, ".stl": _read_stl,
+              ".vtp": _read_vtk, ".vtk": _read_vtk, ".vtu": _read_vtk}[suffix]
     _quiet_trimesh()
     try:
         with np.errstate(all="ignore"):  # casts of a malformed file's values: errors below, not warnings
@@ -670,6 +760,7 @@ def _fan(flat: np.ndarray, counts: np.ndarray) -> np.ndarray:
     counts = np.asarray(counts, dtype=np.int64)
     starts = np.cumsum(counts) - counts
     keep = counts >= 3
+    _count_short(counts.shape[0] - int(keep.sum()))
     starts, ntri = starts[keep], counts[keep] - 2
     total = int(ntri.sum())
     if total == 0:
@@ -687,6 +778,7 @@ def _polygons(path: Path, lists, count: int) -> np.ndarray:
         if arr.ndim == 2 and arr.shape[0] != count:
             raise _truncated(path, f"{count} faces declared, {arr.shape[0]} read")
         if arr.size == 0:
+            _count_short(count)  # every face is an empty list
             return np.zeros((0, 3), np.int64)
         arr = arr.reshape(count, -1)  # one face, or lists of one index, come squeezed
         if arr.shape[1] == 3:
@@ -910,6 +1002,7 @@ def _read_obj(path: Path, data: bytes) -> tuple[np.ndarray, np.ndarray]:
     text = _OBJ_REFS.sub(b"", b"\n" + b"\n".join(_OBJ_KEEP.findall(data)) + b"\n")
     if b"\t" in text:
         text = _OBJ_TAB.sub(rb"\1 ", text)  # trimesh finds lines by "v " and "f "
+    _count_short(sum(1 for ln in text.split(b"\n") if ln[:2] == b"f " and len(ln.split()) < 4))  # trimesh drops them
     try:
         got = load_obj(io.StringIO(text.decode("latin-1")), skip_materials=True, maintain_order=True,
                        group_material=False)
@@ -924,7 +1017,9 @@ def _read_obj(path: Path, data: bytes) -> tuple[np.ndarray, np.ndarray]:
     if len(meshes) != 1:
         raise InputError(f"{path}: OBJ faces were read as {len(meshes)} meshes, expected one.")
     verts, faces = np.asarray(meshes[0]["vertices"]), np.asarray(meshes[0]["faces"])
-    if faces.ndim == 2 and faces.shape[1] != 3:
+    if faces.ndim == 2 and faces.shape[1] < 3:  # counted above
+        faces = np.zeros((0, 3), np.int64)
+    elif faces.ndim == 2 and faces.shape[1] != 3:
         faces = _fan(faces.reshape(-1), np.full(faces.shape[0], faces.shape[1]))
     return verts, faces
 
@@ -966,6 +1061,8 @@ def _read_pcd(path: Path):
     data = path.read_bytes()
     mode, fields, n, dt, pos = _check_pcd(path, data[:_MAX_HEADER], len(data))
     names = list(dt.names)
+    if n == 0:
+        raise InputError(f"{path}: the PCD file has no points (POINTS 0).")
     if mode == "binary_compressed":
         return None
     if mode == "binary":
@@ -1069,6 +1166,303 @@ def _check_stl(path: Path, head: bytes, size: int) -> None:
                              f"has {size}: truncated or corrupt file.")
 
 
+# ----------------------------------------------------------------------------- VTK meshes
+# .vtp (XML PolyData), .vtu (XML UnstructuredGrid) and legacy .vtk (POLYDATA or
+# UNSTRUCTURED_GRID), read by VTK's own readers. pcsel checks the header's counts first (a
+# NumberOfPoints or POINTS of 10^12 is refused before anything is allocated; VTK's XML readers
+# abort the process with std::bad_alloc on such files), then -- on Linux -- runs the reader in
+# a forked child process: counts that only the data states (a cell offsets array ending at
+# 10^11) make VTK abort too, and a child that dies is one InputError line here, never a crash of
+# the run. Polygons and strips are triangulated by vtkTriangleFilter, an unstructured grid's
+# surface is extracted by vtkGeometryFilter (points kept in file order, cells in cell order, so
+# a triangle grid reads exactly like the same mesh as .vtp or .ply). Points of a file without
+# polygons make a point cloud.
+
+VTK_MESH_SUFFIXES = (".vtp", ".vtk", ".vtu")
+
+_VTK_XML_TYPE = {".vtp": "PolyData", ".vtu": "UnstructuredGrid"}
+_VTK_PIECE = re.compile(rb"<Piece\b([^>]*)>")
+_VTK_ATTR = re.compile(rb"""([A-Za-z_][\w.-]*)\s*=\s*(?:"([^"]*)"|'([^']*)')""")
+_VTK_LEGACY_COUNT = re.compile(rb"^[ \t]*(POINTS|VERTICES|LINES|POLYGONS|TRIANGLE_STRIPS|CELLS|CELL_TYPES)"
+                               rb"[ \t]+(\d+)(?:[ \t]+(\w+))?", re.MULTILINE)
+#: the keywords that start the next section of a legacy file (OFFSETS / CONNECTIVITY are inside one)
+_VTK_LEGACY_NEXT = re.compile(rb"^[ \t]*(?:POINTS|VERTICES|LINES|POLYGONS|TRIANGLE_STRIPS|CELLS|CELL_TYPES|"
+                              rb"POINT_DATA|CELL_DATA|FIELD|METADATA|DATASET)\b", re.MULTILINE)
+_VTK_NUMBER = re.compile(rb"(?<!\S)[-+]?(?:\d|\.\d|nan|inf)\S*", re.IGNORECASE)
+_VTK_CELL_KEYS = {"VERTICES": "verts", "LINES": "lines", "POLYGONS": "polys", "TRIANGLE_STRIPS": "strips",
+                  "CELLS": "cells"}
+_VTK_VALUE_BYTES = {"bit": 1, "char": 1, "unsigned_char": 1, "short": 2, "unsigned_short": 2, "int": 4,
+                    "unsigned_int": 4, "long": 4, "unsigned_long": 4, "vtktypeint64": 8, "vtktypeuint64": 8,
+                    "float": 4, "double": 8}
+
+
+def _vtk_attrs(text: bytes) -> dict:
+    return {m.group(1).decode("latin-1"): (m.group(2) if m.group(2) is not None else m.group(3)).decode("latin-1")
+            for m in _VTK_ATTR.finditer(text)}
+
+
+def _vtk_count(path: Path, text: str, what: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise _header_fail(path, f"VTK header: {what} must be an integer, got {text[:40]!r}.") from None
+    if n < 0 or n > _MAX_COUNT:
+        raise _header_fail(path, f"VTK header claims {n} {what}, outside 0..{_MAX_COUNT} (pcsel's limit): "
+                                 f"corrupt or hostile file.")
+    return n
+
+
+def _check_vtk_header(path: Path, data: bytes) -> tuple[str, dict]:
+    """The dataset kind (``"polydata"`` or ``"grid"``) and the counts the header declares
+    (``points``, and ``verts lines polys strips`` or ``cells``), each checked against the file
+    size (uncompressed data) or the memory limit (compressed XML data) before VTK reads it."""
+    suffix = path.suffix.lower()
+    size = len(data)
+    if suffix in _VTK_XML_TYPE:
+        head = data[:_MAX_HEADER]
+        start = head.find(b"<VTKFile")
+        if start < 0:
+            raise _header_fail(path, f"not a VTK XML file (no <VTKFile> element in its first 64 KiB).")
+        end = head.find(b">", start)
+        attrs = _vtk_attrs(head[start:end if end > 0 else len(head)])
+        want = _VTK_XML_TYPE[suffix]
+        if attrs.get("type") != want:
+            raise _header_fail(path, f"a {suffix} file must hold VTK {want} data; its VTKFile type is "
+                                     f"{attrs.get('type')!r}.")
+        xml = data[:data.find(b"<AppendedData")] if b"<AppendedData" in data else data
+        counts = {"points": 0, **({k: 0 for k in ("verts", "lines", "polys", "strips")} if suffix == ".vtp"
+                                  else {"cells": 0})}
+        names = {"points": "NumberOfPoints", "verts": "NumberOfVerts", "lines": "NumberOfLines",
+                 "polys": "NumberOfPolys", "strips": "NumberOfStrips", "cells": "NumberOfCells"}
+        pieces = _VTK_PIECE.findall(xml)
+        if not pieces:
+            raise _header_fail(path, f"VTK {want} file without a <Piece> (truncated or not a {suffix} file).")
+        for piece in pieces:
+            pa = _vtk_attrs(piece)
+            for key, name in names.items():
+                if key in counts:
+                    counts[key] += _vtk_count(path, pa.get(name, "0"), name)
+        for key in counts:
+            if counts[key] > _MAX_COUNT:
+                raise _header_fail(path, f"VTK header claims {counts[key]} {names[key]} in all, more than "
+                                         f"{_MAX_COUNT} (pcsel's limit): corrupt or hostile file.")
+        for m in re.finditer(rb"NumberOfComponents\s*=\s*[\"']([^\"']*)[\"']", xml):
+            if _vtk_count(path, m.group(1).decode("latin-1"), "NumberOfComponents") > 4096:
+                raise _header_fail(path, f"VTK header: a DataArray with {m.group(1).decode('latin-1')} components "
+                                         f"(pcsel reads at most 4096): corrupt or hostile file.")
+        cells = sum(v for k, v in counts.items() if k != "points")
+        if "compressor" in attrs:  # compressed data may be far smaller than what it holds
+            need = counts["points"] * 3 * 8 + cells * 4 * 8
+            limit = memory_limit()
+            if need > limit:
+                raise _header_fail(path, f"VTK header claims {counts['points']} points and {cells} cells, about "
+                                         f"{format_bytes(need)} to read, over {MEMORY_FRACTION:.0%} of the available "
+                                         f"memory ({format_bytes(limit)}).")
+        else:  # at least a byte per coordinate and per cell
+            _check_counts(path, "VTK", {"point": counts["points"], "cell": cells}, counts["points"] * 3 + cells,
+                          size)
+        return ("polydata" if suffix == ".vtp" else "grid"), counts
+    # legacy: "# vtk DataFile Version x.y", a title line, ASCII | BINARY, DATASET <type>
+    lines = data[:_MAX_HEADER].split(b"\n", 4)
+    if not lines[0].lstrip().lower().startswith(b"# vtk datafile version"):
+        raise _header_fail(path, "not a legacy VTK file (it does not start with '# vtk DataFile Version').")
+    if len(lines) < 4:
+        raise _header_fail(path, "legacy VTK header ends early (truncated file).")
+    fmt = lines[2].strip().upper()
+    if fmt not in (b"ASCII", b"BINARY"):
+        raise _header_fail(path, f"legacy VTK header: the third line must be ASCII or BINARY, got "
+                                 f"{lines[2].strip()[:40]!r}.")
+    dataset = lines[3].split()
+    if len(dataset) != 2 or dataset[0].upper() != b"DATASET":
+        raise _header_fail(path, f"legacy VTK header: the fourth line must be 'DATASET <type>', got "
+                                 f"{lines[3].strip()[:60]!r}.")
+    kind = dataset[1].upper().decode("latin-1")
+    if kind not in ("POLYDATA", "UNSTRUCTURED_GRID"):
+        raise _header_fail(path, f"the file holds a VTK {kind} dataset; pcsel reads POLYDATA and "
+                                 f"UNSTRUCTURED_GRID .vtk files (volumes: .vti).")
+    ascii_ = fmt == b"ASCII"
+    version = re.search(rb"version\s+(\d+)", lines[0], re.IGNORECASE)
+    offsets = version is not None and int(version.group(1)) >= 5  # 5.x: cells + 1 offsets, then connectivity
+    counts = {"points": 0, **({k: 0 for k in ("verts", "lines", "polys", "strips")} if kind == "POLYDATA"
+                              else {"cells": 0})}
+    need = 0
+    sections = []  # (keyword, values that must follow, where they start)
+    for m in _VTK_LEGACY_COUNT.finditer(data):
+        key, n = m.group(1).decode("latin-1"), _vtk_count(path, m.group(2).decode("latin-1"), m.group(1).decode())
+        second = (m.group(3) or b"").decode("latin-1")
+        if key == "POINTS":
+            counts["points"] += n
+            need += n * 3 * (2 if ascii_ else _VTK_VALUE_BYTES.get(second.lower(), 4))
+            sections.append((key, 3 * n, m.end()))
+        elif key == "CELL_TYPES":
+            need += n * (2 if ascii_ else 4)
+            sections.append((key, n, m.end()))
+        elif _VTK_CELL_KEYS[key] in counts:
+            ids = _vtk_count(path, second, f"{key} size") if second.isdigit() else 0
+            # 4.x: "POLYGONS cells size"; 5.x: "POLYGONS offsets connectivity" (offsets = cells + 1)
+            counts[_VTK_CELL_KEYS[key]] += max(n - 1, 0) if offsets else n
+            need += ids * (2 if ascii_ else 4)
+            sections.append((key, n + ids if offsets else ids, m.end()))
+    _check_counts(path, "VTK", {"point": counts["points"]}, need, size)
+    if ascii_:  # VTK's ASCII reader fills what is missing with zeros: count the values that are there
+        for k, (key, want, start) in enumerate(sections):
+            stop = _VTK_LEGACY_NEXT.search(data, start)
+            body = data[start:stop.start() if stop else len(data)]
+            body = body.split(b"\n", 1)[1] if b"\n" in body else b""  # after the keyword's own line
+            have = len(_VTK_NUMBER.findall(body))
+            if have < want:
+                raise _truncated(path, f"legacy VTK {key} section needs {want} values, {have} follow")
+    return kind.lower() if kind == "POLYDATA" else "grid", counts
+
+
+def _read_vtk(path: Path, data: bytes) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices and triangles of a .vtp, .vtu or legacy .vtk file (see the section comment);
+    no polygons: the points, and no triangles (a point cloud)."""
+    kind, counts = _check_vtk_header(path, data)
+    _vtk_modules()  # imported once here, not in every child
+    return _vtk_isolated(path, _vtk_arrays, path, kind, counts)
+
+
+def _vtk_modules():
+    from vtkmodules.util import numpy_support
+    from vtkmodules.vtkCommonCore import vtkObject
+    from vtkmodules.vtkFiltersCore import vtkTriangleFilter
+    from vtkmodules.vtkFiltersGeometry import vtkGeometryFilter
+    from vtkmodules.vtkIOLegacy import vtkPolyDataReader, vtkUnstructuredGridReader
+    from vtkmodules.vtkIOXML import vtkXMLPolyDataReader, vtkXMLUnstructuredGridReader
+
+    vtkObject.GlobalWarningDisplayOff()  # bad files: our one line, not VTK's stderr dump
+    return dict(numpy=numpy_support, triangles=vtkTriangleFilter, geometry=vtkGeometryFilter,
+                readers={(".vtp", "polydata"): vtkXMLPolyDataReader, (".vtu", "grid"): vtkXMLUnstructuredGridReader,
+                         (".vtk", "polydata"): vtkPolyDataReader, (".vtk", "grid"): vtkUnstructuredGridReader})
+
+
+def _vtk_arrays(path: Path, kind: str, counts: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Read with VTK (in the child process on Linux); every failure an InputError."""
+    m = _vtk_modules()
+    suffix = path.suffix.lower()
+    reader = m["readers"][(suffix, kind)]()
+    reader.SetFileName(str(path))
+    reader.Update()
+    if reader.GetErrorCode() != 0:
+        raise InputError(f"{path}: cannot read this {suffix} file (VTK error code {reader.GetErrorCode()}: "
+                         f"truncated or corrupt file).")
+    mesh = reader.GetOutput()
+    if mesh is None:
+        raise InputError(f"{path}: cannot read this {suffix} file (VTK read no dataset).")
+    got = {"points": mesh.GetNumberOfPoints()}
+    if kind == "polydata":
+        got.update(verts=mesh.GetNumberOfVerts(), lines=mesh.GetNumberOfLines(), polys=mesh.GetNumberOfPolys(),
+                   strips=mesh.GetNumberOfStrips())
+    else:
+        got["cells"] = mesh.GetNumberOfCells()
+    if got != counts:
+        differ = ", ".join(f"{k} {counts[k]} declared, {got[k]} read" for k in counts if got[k] != counts[k])
+        raise _truncated(path, f"VTK {kind} data does not hold what its header says ({differ})")
+    to_numpy = m["numpy"].vtk_to_numpy
+    points = mesh.GetPoints()
+    verts = np.zeros((0, 3)) if points is None or not got["points"] else \
+        np.array(to_numpy(points.GetData()), dtype=np.float64).reshape(-1, 3)
+    ids = None
+    if kind == "grid":  # its surface: 2-D cells as they are, the boundary faces of 3-D cells
+        geo = m["geometry"]()
+        geo.SetInputData(mesh)
+        geo.PassThroughPointIdsOn()
+        geo.Update()
+        mesh = geo.GetOutput()
+        arr = mesh.GetPointData().GetArray("vtkOriginalPointIds")
+        if mesh.GetNumberOfPoints():
+            if arr is None:
+                raise InputError(f"{path}: VTK's surface of the unstructured grid lost its point numbers.")
+            ids = np.array(to_numpy(arr), dtype=np.int64)
+    if mesh.GetNumberOfPolys() + mesh.GetNumberOfStrips() == 0:
+        return verts, np.zeros((0, 3), np.int64)
+    tri = m["triangles"]()
+    tri.SetInputData(mesh)
+    tri.PassVertsOff()
+    tri.PassLinesOff()
+    tri.Update()
+    polys = tri.GetOutput().GetPolys()
+    offsets = np.array(to_numpy(polys.GetOffsetsArray()), dtype=np.int64)
+    conn = np.array(to_numpy(polys.GetConnectivityArray()), dtype=np.int64)
+    if offsets.size and not (np.diff(offsets) == 3).all():
+        raise InputError(f"{path}: VTK's triangulation of the polygons left cells that are not triangles.")
+    tris = conn.reshape(-1, 3)
+    if ids is not None:
+        if tris.size and (tris.min() < 0 or tris.max() >= ids.shape[0]):
+            raise InputError(f"{path}: a cell refers to a point the unstructured grid does not have.")
+        tris = ids[tris]  # the grid's own point numbers (file order)
+    return verts, tris
+
+
+def _vtk_isolated(path: Path, fn, *args):
+    """``fn(*args)`` in a forked child on Linux (elsewhere here): a reader that aborts or crashes
+    in the child is one InputError naming the file; InputErrors it raises come back as they are."""
+    import os
+    import sys
+
+    if not sys.platform.startswith("linux") or not hasattr(os, "fork"):
+        return fn(*args)
+    import pickle
+    import signal
+    import warnings
+
+    r, w = os.pipe()
+    with warnings.catch_warnings():  # Python 3.12+ warns about fork in a threaded process: the
+        warnings.simplefilter("ignore", DeprecationWarning)  # child only reads and exits
+        pid = os.fork()
+    if pid == 0:  # the child: read, send the result, leave without running any exit handler
+        code = 0
+        try:
+            os.close(r)
+            import faulthandler
+
+            faulthandler.disable()  # an abort here is reported by the parent, not dumped by the child
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, 1)
+            os.dup2(null, 2)  # VTK's and the C++ runtime's messages
+            try:
+                out = ("ok", fn(*args))
+            except InputError as exc:
+                out = ("input", str(exc))
+            except MemoryError:
+                out = ("input", f"{path}: out of memory reading this {path.suffix} file.")
+            except BaseException as exc:  # noqa: BLE001 - VTK's wrappers raise anything on a bad file
+                out = ("input", f"{path}: cannot read this {path.suffix} file ({_one_line(exc)}).")
+            with os.fdopen(w, "wb") as fh:
+                fh.write(pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL))
+        except BaseException:  # noqa: BLE001
+            code = 1
+        finally:
+            os._exit(code)
+    os.close(w)
+    try:
+        with os.fdopen(r, "rb") as fh:
+            payload = fh.read()
+        _, status = os.waitpid(pid, 0)
+    except BaseException:
+        try:
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+        except OSError:
+            pass
+        raise
+    if not payload or not os.WIFEXITED(status) or os.WEXITSTATUS(status) != 0:
+        if os.WIFSIGNALED(status):
+            try:
+                why = f"killed by {signal.Signals(os.WTERMSIG(status)).name}"
+            except ValueError:
+                why = f"killed by signal {os.WTERMSIG(status)}"
+        else:
+            why = f"exit code {os.WEXITSTATUS(status) if os.WIFEXITED(status) else status}"
+        raise InputError(f"{path}: cannot read this {path.suffix} file (VTK's reader failed on it: {why}; "
+                         f"corrupt or hostile file, or too large to read).")
+    status_kind, value = pickle.loads(payload)
+    if status_kind != "ok":
+        raise InputError(value)
+    return value
+
+
 @dataclass(frozen=True)
 class FolderInput:
     """What a folder holds: a time series of volumes or levels of surfaces.
@@ -1078,27 +1472,44 @@ class FolderInput:
     kind : {"time-series", "surfaces"}
     levels : list of (value, source, files)
         One entry per level, in order; ``files`` are the level's files.
+    notes : list of str
+        What was left out and why (files that are neither volumes nor surfaces, links back
+        to the folder itself, sub-folders of a time series).
     """
 
     kind: str
     levels: list
+    notes: list = field(default_factory=list)
 
 
 def _usable(p: Path) -> bool:
     return not p.name.startswith(".")
 
 
+def _npy_kind(p: Path) -> tuple[str, tuple]:
+    """``("volume" | "cloud" | "other", shape)`` of an ``.npy`` file from its header; an
+    unreadable, empty or invalid file is an InputError naming it (never a silent skip)."""
+    try:
+        size = p.stat().st_size
+        if size == 0:
+            raise InputError(f"{p}: file is empty.")
+        with open(p, "rb") as fh:
+            shape = tuple(_npy_header(fh, p, size)[0])
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read ({exc.strerror or exc}).") from None
+    if len(shape) == 3:
+        return "volume", shape
+    if len(shape) == 2 and shape[1] == 3:
+        return "cloud", shape
+    return "other", shape
+
+
 def _is_volume_file(p: Path) -> bool:
+    """``p`` has a volume suffix and, for ``.npy``, holds a 3-D array (an unreadable .npy raises)."""
     suf = volume_suffix(p)
     if suf is None:
         return False
-    if suf == ".npy":  # (N, 3) arrays are point clouds
-        try:
-            with open(p, "rb") as fh:
-                return len(_npy_header(fh, p, None)[0]) == 3
-        except (OSError, InputError):
-            return False
-    return True
+    return suf != ".npy" or _npy_kind(p)[0] == "volume"
 
 
 def _level_value(name: str, index: int) -> float:
@@ -1106,34 +1517,123 @@ def _level_value(name: str, index: int) -> float:
     return float(index) if v is None else v
 
 
+def _ordered(paths: list, names: list) -> list:
+    """``(value, path)`` of every level in order: by the numbers in the names when every name has
+    one (``t0.25`` before ``t0.5``, ``t-1`` before ``t0``); else natural sort, a name's value its
+    number or, without one, its position. Two names giving one value are an InputError naming both."""
+    values = numbers_in_names(names)
+    seen: dict = {}
+    for p, v in zip(paths, values):
+        if v is None:
+            continue
+        if v in seen:
+            raise InputError(f"{seen[v]} and {p}: both names give the level value {v:g}; a level's value is "
+                             f"the number in its name, and levels must differ: rename one.")
+        seen[v] = p
+    if all(v is not None for v in values):
+        return sorted(zip(values, paths), key=lambda vp: vp[0])
+    return [(float(i) if v is None else v, p) for i, (v, p) in enumerate(zip(values, paths))]
+
+
+def _listing(folder: Path) -> list:
+    """A folder's entries (hidden ones left out), natural sort; an unreadable folder is an InputError."""
+    try:
+        return sorted((p for p in folder.iterdir() if _usable(p)), key=lambda p: natural_key(p.name))
+    except OSError as exc:
+        raise InputError(f"{folder}: cannot read the folder ({exc.strerror or exc}).") from None
+
+
+def _is_dir(p: Path) -> bool:
+    try:
+        return p.is_dir()
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read ({exc.strerror or exc}).") from None
+
+
+def _loops_back(p: Path, folder: Path) -> bool:
+    """``p`` is a link to ``folder`` itself or to a folder containing it (``loop -> .``)."""
+    try:
+        if not p.is_symlink():
+            return False
+        target, here = p.resolve(), folder.resolve()
+    except (OSError, RuntimeError):  # a link loop that cannot even be resolved
+        return True
+    return target == here or target in here.parents
+
+
+def _names(paths, limit: int = 5) -> str:
+    shown = ", ".join(p.name for p in paths[:limit])
+    return shown + (f" ... (+{len(paths) - limit})" if len(paths) > limit else "")
+
+
 def list_folder(folder) -> FolderInput:
-    """Classify a folder and list its levels (natural sort)."""
+    """Classify a folder and list its levels (see :func:`_ordered` for their order and values).
+
+    A folder of volumes (any file with a volume suffix; ``.npy`` holding a 3-D array) is a time
+    series: every other ``.npy`` or surface file in it is an InputError naming it. Otherwise its
+    sub-folders are the levels (surface files beside them are an InputError), or else its
+    surface files. Files that are neither, sub-folders of a time series and links back to the
+    folder itself are left out with a note; hidden files (``.name``) are skipped.
+    """
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(f"{folder}: not a folder.")
-    entries = sorted((p for p in folder.iterdir() if _usable(p)), key=lambda p: natural_key(p.name))
-    subdirs = [p for p in entries if p.is_dir() and volume_suffix(p) != ".zarr"]
-    files = [p for p in entries if p not in subdirs]
     surface_suffixes = set(MESH_SUFFIXES) | set(CLOUD_SUFFIXES)
-    volumes = [p for p in files if _is_volume_file(p)]
+    notes: list[str] = []
+    entries = _listing(folder)
+    loops = [p for p in entries if _loops_back(p, folder) and (_is_dir(p) or not p.exists())]
+    if loops:
+        notes.append(f"{folder}: left out {_names(loops)}: link{'s' if len(loops) > 1 else ''} back to the folder "
+                     f"itself (or to a folder containing it).")
+    entries = [p for p in entries if p not in loops]
+    subdirs = [p for p in entries if _is_dir(p) and volume_suffix(p) != ".zarr"]
+    files = [p for p in entries if p not in subdirs]
+    kinds = {p: (_npy_kind(p) if volume_suffix(p) == ".npy" else
+                 ("volume", None) if volume_suffix(p) is not None else
+                 ("surface", None) if p.suffix.lower() in surface_suffixes else ("other", None)) for p in files}
+    volumes = [p for p in files if kinds[p][0] == "volume"]
+    other = [p for p in files if kinds[p][0] == "other" and volume_suffix(p) is None]
+    if other:
+        notes.append(f"{folder}: left out {len(other)} file{'s' if len(other) > 1 else ''} that "
+                     f"{'are' if len(other) > 1 else 'is'} neither a volume nor a surface: {_names(other)}.")
     if volumes:
-        return FolderInput("time-series", [
-            (_level_value(_stem(p), i), str(p), [p]) for i, p in enumerate(volumes)])
+        for p in files:
+            kind, shape = kinds[p]
+            if kind in ("cloud", "other") and volume_suffix(p) == ".npy":
+                raise InputError(f"{p}: a volume of the time series {folder} must be a 3-D array; this one "
+                                 f"has shape {shape}.")
+            if kind == "surface":
+                raise InputError(f"{p}: a surface file in a folder of volumes (a time series, like "
+                                 f"{volumes[0].name}); a folder holds volumes or surfaces, not both.")
+        if subdirs:
+            notes.append(f"{folder}: sub-folder{'s' if len(subdirs) > 1 else ''} {_names(subdirs)} left out "
+                         f"(a time series is the volume files of the folder itself).")
+        return FolderInput("time-series", [(v, str(p), [p]) for v, p in _ordered(volumes, [_stem(p) for p in volumes])],
+                           notes)
+    for p in files:
+        if kinds[p][0] == "other" and volume_suffix(p) == ".npy":
+            raise InputError(f"{p}: a point cloud must be a non-empty (N, 3) array, got shape {kinds[p][1]}.")
+    surf = [p for p in files if kinds[p][0] in ("surface", "cloud")]
     if subdirs:
+        if surf:
+            raise InputError(f"{folder}: holds both surface files ({_names(surf)}) and sub-folders "
+                             f"({_names(subdirs)}); give one level per file or one per sub-folder, not both.")
         levels = []
-        for i, d in enumerate(subdirs):
-            members = sorted((p for p in d.iterdir() if _usable(p) and p.is_file()
-                              and p.suffix.lower() in surface_suffixes),
-                             key=lambda p: natural_key(p.name))
-            levels.append((_level_value(d.name, i), str(d), members))
+        for v, d in _ordered(subdirs, [d.name for d in subdirs]):
+            inside = _listing(d)
+            members = [p for p in inside if p.suffix.lower() in surface_suffixes and not _is_dir(p)]
+            left = [p for p in inside if p not in members]
+            if left:
+                notes.append(f"{d}: left out {_names(left)} (a level's sub-folder is read for its surface "
+                             f"files only).")
+            levels.append((v, str(d), members))
         if not any(m for _, _, m in levels):
             raise InputError(f"{folder}: its sub-folders hold no mesh or point-cloud files.")
-        return FolderInput("surfaces", levels)
-    surf = [p for p in files if p.suffix.lower() in surface_suffixes]
+        return FolderInput("surfaces", levels, notes)
     if not surf:
         raise InputError(f"{folder}: no usable files (volumes: {' '.join(VOLUME_SUFFIXES)}; "
                          f"surfaces: {' '.join(sorted(surface_suffixes))}).")
-    return FolderInput("surfaces", [(_level_value(p.stem, i), str(p), [p]) for i, p in enumerate(surf)])
+    return FolderInput("surfaces", [(v, str(p), [p]) for v, p in _ordered(surf, [p.stem for p in surf])], notes)
 
 
 def _stem(p: Path) -> str:

@@ -8,6 +8,7 @@ numpy arrays they follow the array axes, as scikit-image does.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -92,15 +93,35 @@ def isosurface_mesh(volume: Volume, isovalue: float) -> tuple[np.ndarray, np.nda
     lo, hi = volume.finite_range
     if not (lo < isovalue < hi) or min(data.shape) < 2:
         return np.zeros((0, 3)), np.zeros((0, 3), np.int32)
+    isovalue = float(isovalue)
+    scale = _value_scale(lo, hi, float32=not volume.all_finite)
+    if scale != 1.0:  # values whose differences overflow: the same crossings on exactly scaled values
+        data, isovalue, lo = data * scale, isovalue * scale, lo * scale
     if volume.all_finite:
-        verts, faces = _flying_edges(data, float(isovalue), volume.spacing, volume.axes)
+        verts, faces = _flying_edges(data, isovalue, volume.spacing, volume.axes)
     else:
-        verts, faces = _masked_marching_cubes(data, float(isovalue), volume.spacing, volume.axes, lo)
+        verts, faces = _masked_marching_cubes(data, isovalue, volume.spacing, volume.axes, lo)
     origin = np.asarray(volume.origin if volume.axes != "zyx" else volume.origin[::-1], dtype=np.float64)
     if verts.dtype == np.float32 and not origin.any():
         verts += np.float32(0.0)  # what adding the zero origin in float64 does: -0.0 becomes 0.0
         return verts, faces
     return verts.astype(np.float64, copy=False) + origin, faces
+
+
+def _value_scale(lo: float, hi: float, float32: bool) -> float:
+    """A power of two that brings the values ``lo..hi`` where marching cubes can interpolate them.
+
+    Flying edges interpolates in float64 along ``(iso - a) / (b - a)``: ``b - a`` must be finite
+    (values near +-1.8e308 halve it). The masked path works in float32: values beyond 2^100 are
+    scaled below it. Scaling by a power of two is exact, so the crossings are the same; 1.0
+    when nothing needs scaling (every ordinary volume).
+    """
+    big = max(abs(lo), abs(hi))
+    if float32 and big > 2.0 ** 100:
+        return math.ldexp(1.0, 100 - math.frexp(big)[1])
+    if not math.isfinite(hi - lo):
+        return 0.5
+    return 1.0
 
 
 def vtk_field(data: np.ndarray) -> np.ndarray:

@@ -6,6 +6,7 @@ levels are matched into paths (Sec. 5).
 
 from __future__ import annotations
 
+import math
 import mmap
 import re
 from dataclasses import dataclass, field
@@ -15,7 +16,8 @@ import numpy as np
 
 from .components import Component
 
-__all__ = ["Level", "MeshSpill", "SpilledLevel", "natural_key", "number_in_name", "sweep_isovalues"]
+__all__ = ["Level", "MeshSpill", "SpilledLevel", "natural_key", "number_in_name", "numbers_in_names",
+           "sweep_isovalues"]
 
 
 @dataclass(frozen=True)
@@ -182,27 +184,56 @@ def natural_key(name: str) -> list:
             for tok in re.split(r"(\d+)", name) if tok]
 
 
-def number_in_name(name: str) -> float | None:
-    """The last number in a file or folder stem (``iso_0.35`` -> 0.35), or None."""
-    found = _NUM.findall(name)
-    if not found:
+def _last_number(name: str):
+    """``(head, token, glued)`` of the last number in ``name``: the text before it, the number
+    with its sign, and whether that sign is glued to a letter or digit (``t-1``); None if no number."""
+    m = None
+    for m in _NUM.finditer(name):
+        pass
+    if m is None:
         return None
-    tok = found[-1]
-    # "frame-3" is frame 3, not -3: a sign glued to a preceding letter is a separator
-    if tok[0] in "+-":
-        pos = name.rfind(tok)
-        if pos > 0 and name[pos - 1].isalnum():
+    tok, pos = m.group(), m.start()
+    return name[:pos], tok, tok[0] in "+-" and pos > 0 and name[pos - 1].isalnum()
+
+
+def numbers_in_names(names) -> list[float | None]:
+    """The last number in each of a folder's names (``iso_0.35`` -> 0.35), or None.
+
+    A sign glued to a letter (``t-1``) is a minus sign when another name has the same text
+    before its number without one (``t-1, t0, t1`` are -1, 0, 1); otherwise it separates
+    (``frame-1, frame-2`` are 1, 2).
+    """
+    parts = [_last_number(n) for n in names]
+    plain = {p[0] for p in parts if p is not None and not p[2]}
+    out: list[float | None] = []
+    for p in parts:
+        if p is None:
+            out.append(None)
+            continue
+        head, tok, glued = p
+        if glued and head not in plain:
             tok = tok[1:]
-    try:
-        return float(tok)
-    except ValueError:
-        return None
+        try:
+            out.append(float(tok))
+        except ValueError:  # pragma: no cover - the pattern only matches numbers
+            out.append(None)
+    return out
+
+
+def number_in_name(name: str) -> float | None:
+    """The last number in a file or folder stem (``iso_0.35`` -> 0.35, ``frame-3`` -> 3), or None."""
+    return numbers_in_names([name])[0]
 
 
 def sweep_isovalues(vmin: float, vmax: float, count: int) -> list[float]:
     """``count`` isovalues evenly spaced strictly inside ``(vmin, vmax)``.
 
-    ``vmin + (i + 1) (vmax - vmin) / (count + 1)`` for ``i = 0 .. count-1``.
+    ``vmin + (i + 1) (vmax - vmin) / (count + 1)`` for ``i = 0 .. count-1``; when ``vmax - vmin``
+    overflows (values near +-1.8e308) the same points are computed on the halved range (exact).
     """
-    step = (vmax - vmin) / (count + 1)
-    return [float(vmin + (i + 1) * step) for i in range(count)]
+    if math.isfinite(vmax - vmin):
+        step = (vmax - vmin) / (count + 1)
+        return [float(vmin + (i + 1) * step) for i in range(count)]
+    lo, hi = vmin / 2, vmax / 2
+    step = (hi - lo) / (count + 1)
+    return [float(2 * (lo + (i + 1) * step)) for i in range(count)]

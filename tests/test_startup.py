@@ -65,7 +65,8 @@ def test_import_pcsel_is_light():
 
 
 PUBLIC = ("select", "Selection", "Volume", "read_volume", "datasets", "mcf_distance", "transport_plan",
-          "TransportPlan", "hausdorff", "PcselError", "InputError", "ParameterError", "SolverError",
+          "TransportPlan", "hausdorff", "surfaces", "Parametric", "Implicit", "BezierPatch", "BezierTriangle",
+          "PcselError", "InputError", "ParameterError", "SolverError",
           "__version__")
 
 

@@ -275,6 +275,24 @@ class Cache:
 
     location: str
 
+    def __post_init__(self):
+        """Refuse a location this cache could only misread, before anything is written (one line)."""
+        loc = self.location
+        if "::" in loc:  # fsspec (and zarr) read "a::b" as a chained URL: never a plain folder name
+            raise ParameterError(f"The 'cache' parameter must be a folder or one URL like 's3://bucket/pcsel'. "
+                                 f"Got {loc!r} instead ('::' chains fsspec URLs, which pcsel does not take).")
+        if self.is_url:
+            try:
+                import fsspec
+            except ImportError:
+                raise ParameterError(f"The 'cache' parameter {loc!r} is a URL: it needs fsspec "
+                                     "(pip install 'pcsel[dask]' or pip install fsspec).") from None
+            try:
+                fsspec.get_filesystem_class(loc.split("://", 1)[0])
+            except (ValueError, ImportError) as exc:
+                raise ParameterError(f"The 'cache' parameter must be a folder or a URL fsspec can open. Got "
+                                     f"{loc!r} instead ({_one_line(exc)}).") from None
+
     # -------------------------------------------------------------- paths
     @property
     def is_url(self) -> bool:
@@ -337,7 +355,7 @@ class Cache:
             for name in {spec["pack"] for spec in specs.values()}:
                 packs[name] = _read_flat(os.path.join(local, name))
                 if packs[name] is None:  # not the plain layout this module writes: ask zarr
-                    packs[name] = np.asarray(zarr.open_array(os.path.join(local, name), mode="r")[...])
+                    packs[name] = np.asarray(zarr.open_array(local_zarr(os.path.join(local, name), True), mode="r")[...])
             out = {}
             for name, spec in specs.items():
                 dt = np.dtype(spec["dtype"])
@@ -635,10 +653,26 @@ def _read_flat(path: str) -> np.ndarray | None:
     return np.frombuffer(raw, dtype=dt).astype(dt.newbyteorder("="), copy=False)
 
 
+def local_zarr(path, read_only: bool = False):
+    """A zarr store of the local folder ``path``, taken as it is.
+
+    zarr reads a path string holding ``::`` or ``://`` as an fsspec URL: ``a::b/x.zarr`` opened
+    with mode ``"w"`` would delete the folder ``a`` (fsspec's chained-URL reading). Every zarr
+    array pcsel writes or reads on a local disk goes through this.
+    """
+    from zarr.storage import LocalStore
+
+    return LocalStore(os.fspath(path), read_only=read_only)
+
+
+def _one_line(exc) -> str:
+    return " ".join(str(exc).split())
+
+
 def _write_zarr(path: str, arrays: dict) -> None:
     import zarr
 
-    g = zarr.open_group(path, mode="w")
+    g = zarr.open_group(local_zarr(path), mode="w")
     for name, a in arrays.items():
         chunks = tuple(max(1, s) for s in a.shape) or None
         g.create_array(name, data=a, chunks=chunks, compressors=None)
@@ -648,7 +682,7 @@ def _zarr_matches(path: str, arrays: dict) -> bool:
     import zarr
 
     try:
-        g = zarr.open_group(path, mode="r")
+        g = zarr.open_group(local_zarr(path, read_only=True), mode="r")
         return all(fingerprint_array(np.asarray(g[k][...])) == fingerprint_array(a) for k, a in arrays.items())
     except Exception:  # noqa: BLE001 -- unreadable means "does not match"
         return False

@@ -21,13 +21,15 @@ import glob
 import os
 import shutil
 import tempfile
+import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import cache as _cache
 from .cache import Cache, Reuse
-from .errors import ParameterError
+from .errors import ParameterError, PcselError
 from .stages import STAGES, run
 
 __all__ = ["Executor", "Progress", "SCRATCH_PREFIX"]
@@ -51,6 +53,53 @@ def _compute_and_store(stage: str, cache: Cache | None, key: str | None, args: t
 
 def _no_progress(stage: str, done: int, total: int) -> None:
     return None
+
+
+class _CheckedProgress:
+    """A user's ``progress`` callback whose failure names the stage that called it.
+
+    An exception raised by the callback stops the run as a :class:`ParameterError`
+    ("the progress callback raised ValueError('x') in stage 'sampling'"), chained from it.
+    What the run finished is already published complete (cache entries are atomic), and
+    nothing is written as a result.
+    """
+
+    def __init__(self, fn):
+        self.fn = fn
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        try:
+            self.fn(stage, done, total)
+        except PcselError:
+            raise
+        except Exception as exc:
+            raise ParameterError(f"The 'progress' callback raised {exc!r} in stage {stage!r} (at {done} of "
+                                 f"{total}); the run was stopped.") from exc
+
+
+#: Seconds between a worker's checks that the process that started it is still there.
+PARENT_POLL = 0.2
+
+
+def _die_with_parent(parent: int) -> None:
+    """Initializer of the local worker processes: leave when ``parent`` (the run's process) is gone.
+
+    A run stopped by SIGTERM, SIGKILL or ``os._exit`` cannot stop its joblib
+    workers itself; each worker watches its parent from a daemon thread (a
+    changed ``getppid()``: the worker was re-parented) and exits within
+    :data:`PARENT_POLL` seconds, or when the call it runs returns control to
+    Python. What it was writing to the cache is never published half (see
+    :mod:`pcsel.cache`).
+    """
+    direct = os.getppid() == parent
+
+    def watch() -> None:
+        while True:
+            time.sleep(PARENT_POLL)
+            if (os.getppid() != parent) if direct else not pid_alive(parent):
+                os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="pcsel-parent-watch").start()
 
 
 @dataclass
@@ -78,6 +127,15 @@ class Executor:
     _scratch: Path | None = None
     _shared: dict = field(default_factory=dict)
     _spills: list = field(default_factory=list)
+
+    def __post_init__(self):
+        if self.report is None:
+            self.report = _no_progress
+        elif not callable(self.report):
+            raise ParameterError(f"The 'progress' parameter of select must be a callable (stage, done, total) "
+                                 f"or None. Got {self.report!r} instead.")
+        elif self.report is not _no_progress and not isinstance(self.report, _CheckedProgress):
+            self.report = _CheckedProgress(self.report)
 
     def __enter__(self):
         if self.scheduler is not None:
@@ -204,7 +262,15 @@ class Executor:
             return _dask_generator(self._client, list(calls))
         from joblib import Parallel, delayed
 
-        return Parallel(n_jobs=min(self.jobs, ncalls), return_as="generator")(
+        try:  # loky (the default) workers leave when this process is gone, even by SIGKILL
+            from joblib._parallel_backends import LokyBackend
+            from joblib.parallel import get_active_backend
+
+            own = isinstance(get_active_backend()[0], LokyBackend)
+        except (ImportError, AttributeError, TypeError):  # pragma: no cover - another joblib
+            own = False
+        return Parallel(n_jobs=min(self.jobs, ncalls), return_as="generator",
+                        **(dict(initializer=_die_with_parent, initargs=(os.getpid(),)) if own else {}))(
             delayed(_compute_and_store)(*c) for c in calls)
 
 

@@ -19,10 +19,34 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ParameterError
+from ..errors import InputError, ParameterError, check_int
 from .render import PATH_COLORS, VIEW_DIRECTION, RenderError, Shape, _unit, component_shape, get_renderer
 
-__all__ = ["SceneItem", "Scene", "view_scene", "view", "clip_shape", "viewer_geometries"]
+__all__ = ["SceneItem", "Scene", "view_scene", "view", "clip_shape", "viewer_geometries", "SCREENSHOT_FORMATS",
+           "screenshot_path"]
+
+#: File extensions a screenshot can be written as (PIL picks the format from it).
+SCREENSHOT_FORMATS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+
+
+def screenshot_path(path, param: str = "'screenshot'", func: str = "view") -> Path:
+    """``path`` as the screenshot file, checked before anything is rendered.
+
+    Raises
+    ------
+    ParameterError
+        One line naming ``param``: no or an unknown extension (the accepted ones
+        listed), an existing folder, or a parent that is a file.
+    """
+    out = Path(path)
+    rule = f"The {param} parameter of {func} must be an image file name ending in {', '.join(SCREENSHOT_FORMATS)}"
+    if out.is_dir():
+        raise ParameterError(f"{rule}; {str(out)!r} is a folder.")
+    if out.suffix.lower() not in SCREENSHOT_FORMATS:
+        raise ParameterError(f"{rule}. Got {str(out)!r} instead.")
+    if any(p.exists() and not p.is_dir() for p in out.parents):
+        raise ParameterError(f"{rule}, in a folder; {str(out)!r} is inside a file.")
+    return out
 
 
 @dataclass(frozen=True)
@@ -136,7 +160,8 @@ def view(sel, *, level: int | None = None, all: bool = False, clip: bool = True,
     level, all, clip
         What to draw (see :func:`view_scene`).
     screenshot : path, optional
-        Write the scene off-screen to this PNG instead of opening a window.
+        Write the scene off-screen to this image instead of opening a window
+        (the extension picks the format: one of :data:`SCREENSHOT_FORMATS`).
     width, height : int
         Window / screenshot size in pixels.
 
@@ -147,20 +172,26 @@ def view(sel, *, level: int | None = None, all: bool = False, clip: bool = True,
 
     Raises
     ------
+    ParameterError
+        ``screenshot`` is not an image file name (checked before rendering).
     RenderError
         No display for the viewer (use ``screenshot``), or no off-screen
         rendering driver.
     """
+    out = None if screenshot is None else screenshot_path(screenshot)  # before anything is drawn
+    width, height = check_int("width", width, "view", 8), check_int("height", height, "view", 8)
     scene = view_scene(sel, level=level, all=all, clip=clip)
     bounds = _bounds(scene.shapes)
-    if screenshot is not None:
+    if out is not None:
         from PIL import Image
 
-        out = Path(screenshot)
         r = get_renderer(width, height)
         img = r.render(scene.shapes, center=bounds[0], radius=bounds[1])
-        out.parent.mkdir(parents=True, exist_ok=True)
-        Image.fromarray(img).save(out)
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            Image.fromarray(img).save(out)
+        except OSError as exc:
+            raise InputError(f"{out}: cannot write the screenshot ({exc.strerror or exc}).") from None
         return Scene(scene.items, scene.shapes, out)
     if not _has_display():
         raise RenderError("no display for the viewer (DISPLAY is not set); use --screenshot FILE.png "

@@ -170,10 +170,24 @@ def _bound_names(node) -> set[str]:
     return names
 
 
-def _loaded_names(node) -> list[str]:
-    seen = []
+def _local_names(node) -> set[str]:
+    """Names a statement binds for its own use -- arguments and locals of its functions and lambdas,
+    targets of its comprehensions and loops --: never placeholders."""
+    names = set()
     for n in ast.walk(node):
-        if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Load) and n.id not in seen:
+        if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            a = n.args
+            names.update(x.arg for x in [*a.posonlyargs, *a.args, *a.kwonlyargs] + [a.vararg, a.kwarg] if x)
+            names.update(m.id for m in ast.walk(n) if isinstance(m, ast.Name) and isinstance(m.ctx, ast.Store))
+        elif isinstance(n, (ast.comprehension, ast.For, ast.AsyncFor)):
+            names.update(m.id for m in ast.walk(n.target) if isinstance(m, ast.Name))
+    return names
+
+
+def _loaded_names(node) -> list[str]:
+    seen, local = [], _local_names(node)
+    for n in ast.walk(node):
+        if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Load) and n.id not in seen and n.id not in local:
             seen.append(n.id)
     return seen
 

@@ -87,7 +87,7 @@ def browser():
 class Page:
     """A loaded report with every console error and request recorded."""
 
-    def __init__(self, browser, path: Path):
+    def __init__(self, browser, path: Path, inline: bool = False):
         self.errors, self.requests = [], []
         self.ctx = browser.new_context(viewport={"width": 1400, "height": 850})
         self.page = self.ctx.new_page()
@@ -106,7 +106,11 @@ class Page:
         self.page.route("**/*", route)
         self.page.on("request", lambda r: self.requests.append(r.url))
         self.page.goto(path.as_uri())
-        self.page.wait_for_function("window.pcselReport !== undefined")
+        # the report itself, or (inline: a notebook output) the report in the page's one iframe
+        self.view = self.page.main_frame
+        if inline:
+            self.view = self.page.wait_for_selector("iframe.pcsel-report", state="attached").content_frame()
+        self.view.wait_for_function("window.pcselReport !== undefined")
 
     def close(self):
         self.ctx.close()
@@ -254,5 +258,100 @@ def test_hundreds_of_nodes(browser, tmp_path):
         p.page.click('.node[data-id="20,3"]')
         assert p.page.locator("#nodes .node.hl").count() == 40
         assert p.errors == []
+    finally:
+        p.close()
+
+
+# ----------------------------------------------------------------------------- the notebook repr
+
+def notebook_page(tmp_path: Path, fragment: str, hidden: bool = False) -> Path:
+    """A page holding ``fragment`` as Jupyter puts an output's HTML into the notebook's page
+    (``hidden``: in a collapsed output, laid out only when it is shown)."""
+    path = tmp_path / "notebook.html"
+    style = ' style="display:none"' if hidden else ""
+    path.write_text('<!DOCTYPE html><html><head><meta charset="utf-8"><title>notebook</title></head><body>'
+                    f'<div class="cell">In [1]: sel</div><div class="output_html"{style}>' + fragment
+                    + '</div></body></html>', encoding="utf-8")
+    return path
+
+
+def check_inline_view(p: Page, sel, images: bool) -> None:
+    """The repr's iframe holds the working graph view of ``sel``, offline."""
+    f = p.view
+    # fitted into the iframe: the whole graph in view
+    box = f.locator("#viewport").bounding_box()
+    graph = f.locator("#graph").bounding_box()
+    assert box["width"] > 0.5 * graph["width"] or box["height"] > 0.3 * graph["height"], (box, graph)
+    assert box["x"] >= graph["x"] - 1 and box["x"] + box["width"] <= graph["x"] + graph["width"] + 1
+    nodes = f.locator("#nodes .node")
+    assert nodes.count() == len(sel.components)
+    assert f.locator("#nodes .node.rep").count() == len(sel.representatives)
+    if images:
+        assert f.locator("#nodes .node image").count() == len(sel.components)
+    else:  # no renders: each node shows its name, and there is no image to load
+        assert f.locator("#nodes .node image").count() == 0
+        assert f.locator("#nodes .node-label").all_text_contents() == [f"L{c.level}:{c.component}"
+                                                                       for c in sel.components]
+    non_rep = next(c for c in sel.components if c.node not in set(sel.representatives))
+    f.click(f'.node[data-id="{non_rep.level},{non_rep.component}"]')
+    assert f.text_content("#detail-title") == f"Component L{non_rep.level}:{non_rep.component}"
+    rows = dict(f.locator("#detail-table tr").evaluate_all(
+        "trs => trs.map(tr => [tr.cells[0].textContent, tr.cells[1].textContent])"))
+    assert float(rows["area"]) == pytest.approx(non_rep.area, rel=1e-3)
+    assert rows["selected by pcsel"] == "no"
+    k = 1
+    f.locator(f'.edge[data-path="{k}"] .hit').first.click()
+    assert f.locator("#nodes .node.hl").count() == len(sel.paths[k])
+    # the summary above the view, the page's own text
+    assert p.page.text_content(".pcsel-selection pre") == sel.summary()
+    p.page.wait_for_timeout(200)
+    assert p.errors == []
+    assert p.requests and all(u.startswith(("file:", "data:")) for u in p.requests), p.requests
+
+
+def test_notebook_repr_of_a_fresh_selection(browser, sel, tmp_path, monkeypatch):
+    import time
+
+    import pcsel.viz.render as render
+
+    def no_render(*a, **k):
+        raise AssertionError("the notebook repr must not render")
+
+    monkeypatch.setattr(render, "render_component", no_render)
+    t0 = time.perf_counter()
+    fragment = sel._repr_html_()
+    assert time.perf_counter() - t0 < 2.0
+    assert fragment.startswith('<div class="pcsel-selection">') and "<iframe" in fragment
+    assert "<script" not in fragment.split("srcdoc=", 1)[1]  # the page is escaped inside the attribute
+    p = Page(browser, notebook_page(tmp_path, fragment), inline=True)
+    try:
+        check_inline_view(p, sel, images=False)
+    finally:
+        p.close()
+
+
+def test_notebook_repr_of_a_loaded_selection_and_show_with_renders(browser, sel, tmp_path):
+    from pcsel.viz.notebook import show
+
+    loaded = Selection.load(sel.save(tmp_path / "res"))
+    assert loaded._repr_html_() == sel._repr_html_()
+    # in a collapsed output: the iframe has no size when its script runs, and is fitted once shown
+    p = Page(browser, notebook_page(tmp_path, loaded._repr_html_(), hidden=True), inline=True)
+    try:
+        transform = "document.getElementById('viewport').getAttribute('transform')"
+        assert p.view.evaluate(transform) is None  # not fitted into a box of no size
+        p.page.evaluate("document.querySelector('.output_html').style.display = 'block'")
+        for _ in range(100):  # (wait_for_function polls with eval, which the page's CSP forbids)
+            if p.view.evaluate(transform):
+                break
+            p.page.wait_for_timeout(50)
+        check_inline_view(p, loaded, images=False)
+    finally:
+        p.close()
+    view = show(loaded, thumbnails=stand_in_thumbnails(loaded), height=500)
+    assert 'height:500px' in view._repr_html_()
+    p = Page(browser, notebook_page(tmp_path, view._repr_html_()), inline=True)
+    try:
+        check_inline_view(p, loaded, images=True)
     finally:
         p.close()

@@ -13,12 +13,22 @@ at ``f = l - 1``. At the path's end the last window is accepted.
 ``split`` (Sec. 3's description): test the whole path, split it at the worst
 node when it fails, and recurse on both halves.
 
-Either way every node that is not a segment end lies within ``epsilon`` of
+``optimal`` (beyond the paper): the fewest representatives, both ends
+included, such that every dropped node lies within ``epsilon`` of the
+interpolation between the two kept nodes around it -- a shortest path over
+the feasible windows (window ``[f, l]`` is feasible iff every ``o`` in
+``(f, l)`` is within ``epsilon``). Ties go to the solution whose largest
+deviation is smallest (then to the greedy's segments, then to the first
+found). See :func:`_optimal` for how windows are tested lazily and pruned,
+and what the pruning guarantees.
+
+Every way, every node that is not a segment end lies within ``epsilon`` of
 the interpolation between the two representatives around it.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -30,7 +40,12 @@ from .interpolation import interpolate, interpolation_parameter
 from .transport import TransportPlan, transport_plan
 from .options import REFINEMENTS
 
-__all__ = ["Segment", "refine", "refine_path", "window_radius", "REFINEMENTS"]
+__all__ = ["Segment", "refine", "refine_path", "window_radius", "REFINEMENTS", "OPTIMAL_MAX_FAILURES"]
+
+#: ``optimal``: after this many consecutive infeasible windows from one start, longer windows from that
+#: start are not tried (a heuristic bound: feasibility is not monotone in the window's length).
+#: None tries every window no proof excludes: the exact optimum.
+OPTIMAL_MAX_FAILURES: int | None = 3
 
 
 PlanFn = Callable[[int, int], TransportPlan]
@@ -63,31 +78,56 @@ class Segment:
         return max(self.deviations, default=0.0)
 
 
+def _parameter(f: int, l: int, o: int, areas) -> float:
+    return interpolation_parameter(areas[f], areas[o], areas[l], (o - f) / (l - f))
+
+
+def _value(d) -> tuple[float, bool]:
+    """``(value, exact)`` of what a window deviation returned: a float (exact) or a Deviation."""
+    if hasattr(d, "exact"):
+        return float(d.value), bool(d.exact)
+    return float(d), True
+
+
 def _window(f: int, l: int, areas, epsilon: float, window_deviation: WindowDeviationFn,
             stop_early: bool) -> tuple[bool, list[float]]:
     """Test window ``[f, l]``; return (passed, deviations of the nodes tested).
 
     With ``stop_early`` the first node above ``epsilon`` ends the test, and
-    its deviation may be a lower bound above ``epsilon`` (the decision is exact).
+    the deviation function may return bounds that decide it (a lower bound
+    above ``epsilon``, an upper bound within it): :func:`_exact` replaces
+    those of a window that becomes a segment.
     """
-    devs: list[float] = []
+    devs: list = []
     ok = True
     bound = epsilon if stop_early else None
     for o in range(f + 1, l):
-        t = interpolation_parameter(areas[f], areas[o], areas[l], (o - f) / (l - f))
-        d = float(window_deviation(f, l, o, t, bound))
+        d = window_deviation(f, l, o, _parameter(f, l, o, areas), bound)
         devs.append(d)
-        if d > epsilon:
+        if _value(d)[0] > epsilon:
             ok = False
             if stop_early:
                 break
     return ok, devs
 
 
+def _exact(f: int, l: int, devs: list, areas, epsilon: float, window_deviation: WindowDeviationFn) -> Segment:
+    """Segment ``[f, l]`` with the exact deviation of every node (bounds are computed again, unbounded)."""
+    values = []
+    for o, d in zip(range(f + 1, l), devs):
+        value, exact = _value(d)
+        if not exact:
+            value, exact = _value(window_deviation(f, l, o, _parameter(f, l, o, areas), None))
+        values.append(value)
+    return Segment(f, l, tuple(values))
+
+
 def refine_path(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: float, *,
                 method: str = "greedy", plan_fn: PlanFn | None = None,
                 deviation_fn: DeviationFn | None = None,
-                window_deviation: WindowDeviationFn | None = None) -> list[Segment]:
+                window_deviation: WindowDeviationFn | None = None,
+                max_failures: int | None = OPTIMAL_MAX_FAILURES,
+                max_window: int | None = None) -> list[Segment]:
     """Subdivide one path into segments whose ends represent it within ``epsilon``.
 
     Parameters
@@ -98,7 +138,7 @@ def refine_path(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: f
         Surface area of every node (for the interpolation parameter).
     epsilon : float
         Hausdorff tolerance, in the clouds' length unit.
-    method : {"greedy", "split"}
+    method : {"greedy", "split", "optimal"}
         Subdivision scheme (see the module docstring).
     plan_fn : callable (f, l) -> TransportPlan, optional
         Optimal plan between nodes ``f`` and ``l``; lets the caller cache and
@@ -115,6 +155,11 @@ def refine_path(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: f
         replaces ``plan_fn`` and ``deviation_fn``. ``bound`` is epsilon when
         the window stops at its first failing node (greedy), None when every
         value must be exact (split).
+    max_failures, max_window : int or None
+        ``optimal`` only: stop trying longer windows from a start after
+        ``max_failures`` consecutive infeasible ones, and never try windows
+        longer than ``max_window`` steps (None: no bound; both None give the
+        exact optimum). See :func:`_optimal`.
 
     Returns
     -------
@@ -141,6 +186,8 @@ def refine_path(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: f
         return _greedy(n, *args)
     if method == "split":
         return _split(0, n - 1, *args)
+    if method == "optimal":
+        return _optimal(n, *args, max_failures=max_failures, max_window=max_window)
     raise ParameterError(f"The 'method' parameter of refine_path must be one of "
                          f"{', '.join(repr(m) for m in REFINEMENTS)}. Got {method!r} instead.")
 
@@ -167,13 +214,13 @@ def _greedy(n: int, *args) -> list[Segment]:
     f, l, devs = 0, 1, []
     while True:
         if l == last:
-            segments.append(Segment(f, l, tuple(devs)))
+            segments.append(_exact(f, l, devs, *args))
             return segments
         ok, cand = _window(f, l + 1, *args, stop_early=True)
         if ok:
             l, devs = l + 1, cand
         else:
-            segments.append(Segment(f, l, tuple(devs)))
+            segments.append(_exact(f, l, devs, *args))
             f, l, devs = l, l + 1, []
 
 
@@ -181,17 +228,122 @@ def _split(f: int, l: int, *args) -> list[Segment]:
     if l - f <= 1:
         return [Segment(f, l)]
     ok, devs = _window(f, l, *args, stop_early=False)
+    devs = [_value(d)[0] for d in devs]
     if ok:
         return [Segment(f, l, tuple(devs))]
     k = f + 1 + int(np.argmax(devs))
     return _split(f, k, *args) + _split(k, l, *args)
 
 
+def _optimal(n: int, *args, max_failures: int | None, max_window: int | None) -> list[Segment]:
+    """The fewest segments (then the smallest largest deviation): a shortest path over feasible windows.
+
+    Positions are visited in order; the best ``(segments, largest deviation)``
+    of reaching ``f`` is final when ``f`` is visited (every window into it
+    starts earlier), and windows ``[f, l]`` relax ``l``. A window is tested
+    once (:func:`_window` with ``stop_early``: it stops at its first node
+    above epsilon; the deviations of a feasible window are exact), lazily,
+    through the caller's ``window_deviation``, so plans, motions and
+    deviations come from :func:`refine`'s memo and cache.
+
+    Exact prunings (they never change the answer):
+
+    - the greedy walk runs first (its windows are tested anyway) and is the
+      incumbent; a window that cannot lead to a strictly better solution
+      (``segments so far + 1``, plus 1 unless it ends the path, with the
+      largest deviation so far, already no better than the incumbent) is
+      not tested, and the incumbent improves as the path's end is reached;
+    - a window that cannot strictly improve its end's best is not tested.
+
+    The bound (a heuristic: a longer window can pass where a shorter one
+    failed, so nothing proves a failure final): after ``max_failures``
+    consecutive infeasible windows from ``f``, longer ones from ``f`` are
+    not tried; no window longer than ``max_window`` is tried. Windows
+    skipped by the exact prunings are not failures.
+
+    Guarantees. With both bounds None the result is the exact optimum (the
+    fewest representatives, then the smallest largest deviation), checked
+    against brute force over all subsets. With bounds it is the optimum
+    over the windows tried: always valid, never more representatives than
+    the greedy (the greedy's own segments are the incumbent), never fewer
+    than the exact optimum, and equal to it whenever a failing window
+    implies that every longer window from the same start fails (deviations
+    that only grow as a window grows) -- ``max_failures=1`` then suffices.
+    """
+    last = n - 1
+    tested: dict = {}
+
+    def test(f: int, l: int) -> tuple[bool, list[float]]:
+        got = tested.get((f, l))
+        if got is None:
+            ok, devs = _window(f, l, *args, stop_early=True)
+            if ok:  # ties are broken on exact values, not on the bounds that decided the window
+                devs = list(_exact(f, l, devs, *args).deviations)
+            got = tested[(f, l)] = (ok, devs)
+        return got
+
+    # the incumbent: the greedy walk (the same decisions as _greedy, over the memoized windows)
+    greedy: list[tuple[int, int, list[float]]] = []
+    f, l, devs = 0, 1, []
+    while True:
+        if l == last:
+            greedy.append((f, l, devs))
+            break
+        ok, cand = test(f, l + 1)
+        if ok:
+            l, devs = l + 1, cand
+        else:
+            greedy.append((f, l, devs))
+            f, l, devs = l, l + 1, []
+    greedy_key = (len(greedy), max((max(d, default=0.0) for _, _, d in greedy), default=0.0))
+    incumbent = greedy_key
+
+    best: dict[int, tuple[int, float]] = {0: (0, 0.0)}
+    came: dict[int, tuple[int, list[float]]] = {}
+
+    def relax(l: int, key: tuple[int, float], f: int, devs: list[float]) -> None:
+        nonlocal incumbent
+        if l not in best or key < best[l]:
+            best[l], came[l] = key, (f, devs)
+            if l == last and key < incumbent:
+                incumbent = key
+
+    for f in range(last):
+        segs, worst = best[f]  # final: every window into f starts before f; [f - 1, f] always passes
+        relax(f + 1, (segs + 1, worst), f, [])
+        fails = 0
+        for l in range(f + 2, last + 1):
+            if (max_window is not None and l - f > max_window) or (max_failures is not None and fails >= max_failures):
+                break
+            floor = (segs + 1, worst)  # the best this window can give its end
+            if l in best and best[l] <= floor:
+                continue
+            if (segs + 1 + (l < last), worst) >= incumbent:
+                continue
+            ok, devs = test(f, l)
+            if not ok:
+                fails += 1
+                continue
+            fails = 0
+            relax(l, (segs + 1, max([worst, *devs])), f, devs)
+
+    if not best[last] < greedy_key:  # a tie keeps the greedy's segments
+        return [Segment(f, l, tuple(d)) for f, l, d in greedy]
+    out: list[Segment] = []
+    l = last
+    while l != 0:
+        f, devs = came[l]
+        out.append(Segment(f, l, tuple(devs)))
+        l = f
+    return out[::-1]
+
+
 def refine(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: float, *,
            method: str = "greedy", measure: str = "uniform", seed: int = 0,
            cache=None, cloud_ids: Sequence[str] | None = None, reuse=None,
            deviation: str = "samples", meshes: Sequence | None = None, mesh_ids: Sequence[str] | None = None,
-           radius: float | None = None, memo: dict | None = None) -> list[Segment]:
+           radius: float | None = None, memo: dict | None = None,
+           max_failures: int | None = OPTIMAL_MAX_FAILURES, max_window: int | None = None) -> list[Segment]:
     """Segments of one path (:func:`refine_path`), with what its windows compute memoized.
 
     Parameters
@@ -219,6 +371,8 @@ def refine(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: float,
     memo : dict, optional
         In-process memo shared by several calls on the same path (a sweep
         over epsilons): plans, motions and exact deviations.
+    max_failures, max_window
+        ``optimal``'s bounds (:func:`refine_path`).
     """
     from . import cache as _cache
     from .cache import Reuse, fingerprint_array, stage_key
@@ -261,12 +415,13 @@ def refine(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: float,
             key = stage_key("deviation", node=cloud_ids[o], points=fingerprint_array(pts)) if use_cache else None
             return memoized("deviation", key, lambda: float(trees.hausdorff(o, pts)))
 
-        return refine_path(clouds, areas, epsilon, method=method, plan_fn=plan_fn, deviation_fn=deviation_fn)
+        return refine_path(clouds, areas, epsilon, method=method, plan_fn=plan_fn, deviation_fn=deviation_fn,
+                           max_failures=max_failures, max_window=max_window)
     if deviation != "surface":
         raise ParameterError(f"The 'deviation' parameter of refine must be 'samples' or 'surface'. "
                              f"Got {deviation!r} instead.")
-    from .deviation import (CloudMotion, Deviation, Surfaces, probe_bound, surface_deviation, window_motion,
-                            window_probe)
+    from .deviation import (CloudMotion, Deviation, Surfaces, ball_neighbours, probe_bound, surface_deviation,
+                            vertex_neighbours, window_motion, window_probe)
 
     if meshes is None:
         raise ParameterError("The 'surface' deviation of refine needs the path's 'meshes'.")
@@ -285,11 +440,28 @@ def refine(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: float,
             memo[("normals", o)] = None if surfaces[o].is_cloud else surfaces[o].closest(clouds[o])[1]
         return memo[("normals", o)]
 
+    def neighbours_of(o: int, r: float):
+        """Ball neighbours of node ``o``'s dense cloud at radius ``r`` (kept across windows)."""
+        if ("neighbours", o, r) not in memo:
+            memo[("neighbours", o, r)] = ball_neighbours(clouds[o], r)
+        return memo[("neighbours", o, r)]
+
+    def vertices_of(o: int):
+        """Nearest dense points of node ``o``'s vertices (kept across windows; None for clouds)."""
+        if ("vertices", o) not in memo:
+            memo[("vertices", o)] = None if surfaces[o].is_cloud else vertex_neighbours(clouds[o], surfaces[o].vertices)
+        return memo[("vertices", o)]
+
     def cloud_motion_fn(f: int, l: int):
         if ("clouds", f, l) not in memo:
+            r = window_radius(radius, clouds[f], clouds[l])
             memo[("clouds", f, l)] = CloudMotion(surfaces[f], surfaces[l], clouds[f], clouds[l], plan_fn(f, l),
-                                                 radius=window_radius(radius, clouds[f], clouds[l]),
-                                                 normals_a=lambda: normals_of(f), normals_b=lambda: normals_of(l))
+                                                 radius=r, normals_a=lambda: normals_of(f),
+                                                 normals_b=lambda: normals_of(l),
+                                                 neighbours_a=lambda: neighbours_of(f, r),
+                                                 neighbours_b=lambda: neighbours_of(l, r),
+                                                 vertex_neighbours_a=lambda: vertices_of(f),
+                                                 vertex_neighbours_b=lambda: vertices_of(l))
         return memo[("clouds", f, l)]
 
     def known_motion(f: int, l: int):
@@ -317,7 +489,8 @@ def refine(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: float,
 
     def deviation_of(f: int, l: int, o: int, t: float, bound) -> Deviation:
         """The deviation, first bounded from below by the window's probes while its motion is unknown
-        (the forward probe first: a window it rejects never moves its last end)."""
+        (the forward probe first: a window it rejects never moves its last end); with a bound, only
+        decided (``certify``: a node well within it is accepted on upper bounds)."""
         if bound is not None and known_motion(f, l) is None:
             lb = 0.0
             for forward in (True, False):
@@ -327,12 +500,15 @@ def refine(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: float,
                 lb = max(lb, probe_bound(surfaces, o, probe, t))
                 if lb > bound:  # a subset of the advected vertices is already too far: decided
                     return Deviation(lb, False)
-        return surface_deviation(surfaces, o, f, l, motion_fn(f, l), t, bound=bound)
+        return surface_deviation(surfaces, o, f, l, motion_fn(f, l), t, bound=bound, certify=bound is not None)
 
-    def window_deviation(f: int, l: int, o: int, t: float, bound) -> float:
+    def window_deviation(f: int, l: int, o: int, t: float, bound) -> Deviation:
         exact_key = ("surface", f, l, o, t)
         if exact_key in memo:
-            return memo[exact_key]
+            return Deviation(memo[exact_key], True)
+        lower, upper = memo.get(("bounds", f, l, o, t), (-math.inf, math.inf))
+        if bound is not None and (lower > bound or upper <= bound):  # decided by a bound of another epsilon
+            return Deviation(lower if lower > bound else upper, False)
         base = dict(motion=motion_key(f, l), node=mesh_ids[o], t=float(t)) if keyed else None
         key = stage_key("surface-deviation", **base) if keyed else None
         got = STAGES["surface-deviation"].decode(cache.load("surface-deviation", key)) if keyed else None
@@ -351,9 +527,14 @@ def refine(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: float,
                 cache.store("surface-deviation", store_key, arrays=arrays, values=values)
         if got.exact:
             memo[exact_key] = got.value
-        return got.value
+        elif got.value > bound:
+            memo[("bounds", f, l, o, t)] = (max(lower, got.value), upper)
+        else:
+            memo[("bounds", f, l, o, t)] = (lower, min(upper, got.value))
+        return got
 
-    return refine_path(clouds, areas, epsilon, method=method, window_deviation=window_deviation)
+    return refine_path(clouds, areas, epsilon, method=method, window_deviation=window_deviation,
+                       max_failures=max_failures, max_window=max_window)
 
 
 def window_radius(radius: float | None, A: np.ndarray, B: np.ndarray) -> float:

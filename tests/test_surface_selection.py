@@ -82,6 +82,20 @@ def test_every_dropped_node_is_within_epsilon_recomputed_from_scratch():
     assert checked > 0
 
 
+def test_certified_windows_give_the_selection_of_exact_ones(monkeypatch):
+    """Refinement decides windows on bounds (``certify``) and recomputes the dropped nodes exactly:
+    the same segments and the same deviations as deciding every window on exact values."""
+    kw = dict(levels=10, dense_points=1024, coarse_points=64, jobs=1)
+    certified = pcsel.select("distorted-sphere", epsilon=1.0, **kw)
+    import pcsel.deviation as dv
+
+    exact = dv.surface_deviation
+    monkeypatch.setattr(dv, "surface_deviation", lambda *a, certify=False, **k: exact(*a, **k))
+    plain = pcsel.select("distorted-sphere", epsilon=1.0, **kw)
+    assert certified.to_dict() == plain.to_dict()
+    assert any(len(s.nodes) > 2 for s in plain.segments)
+
+
 def test_cache_gives_identical_results_and_a_new_epsilon_recomputes_only_new_windows(tmp_path):
     kw = dict(levels=10, dense_points=1024, coarse_points=64, jobs=1)
     plain = pcsel.select("distorted-sphere", epsilon=1.0, **kw)

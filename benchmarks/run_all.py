@@ -9,7 +9,7 @@ Usage::
 
 Each benchmark runs as its own process (``bench_mcf.py``,
 ``bench_hausdorff.py``, ``bench_extraction.py``, ``bench_e2e.py``,
-``bench_deviation.py``) and
+``bench_deviation.py``, ``bench_refinement.py``) and
 writes ``results/<name>.{json,md}``; this script then merges the JSON files
 into ``results/benchmarks.json`` and the Markdown tables, under the machine
 they ran on and the load average seen before and after each, into
@@ -40,6 +40,8 @@ BENCHES = {
     "e2e": ("bench_e2e.py", "End to end (`pcsel.select`, cold, no cache)", "e2e"),
     "deviation": ("bench_deviation.py", "Deviation measure: surface vs samples (floor, time, kept, end to end)",
                   "deviation"),
+    "refinement": ("bench_refinement.py", "Refinement schemes: greedy, split, optimal (bounded and exact)",
+                   "refinement"),
 }
 
 

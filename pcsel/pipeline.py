@@ -91,6 +91,9 @@ class SampledLevels:
         Cache key of every level's components (None without a cache).
     notes : list of str
         What the user should know about the input and its levels.
+    why : list of str
+        ``levels="auto"``: why each level is there (``grid``, ``change``, ``event``,
+        :mod:`pcsel.adaptive`); empty otherwise.
     """
 
     input: InputSet
@@ -105,6 +108,7 @@ class SampledLevels:
     dense_ids: dict = field(default_factory=dict)
     level_keys: list = field(default_factory=list)
     notes: list = field(default_factory=list)
+    why: list = field(default_factory=list)
 
     def clouds(self, stage: str, level: int) -> list[np.ndarray]:
         """Clouds of one level's components, in component order."""
@@ -112,8 +116,9 @@ class SampledLevels:
         return [store[(level, k)] for k in range(len(self.levels[level].components))]
 
 
-def sampled_levels(source, *, levels: int | None = None, isovalues=None, value_range=None,
-                   isovalue: float | None = None, spacing=None, shape=None, dtype=None,
+def sampled_levels(source, *, levels: int | str | None = None, isovalues=None, value_range=None,
+                   isovalue: float | None = None, max_levels: int | None = None, grid_levels: int | None = None,
+                   event_tolerance: float | None = None, spacing=None, shape=None, dtype=None,
                    byteorder: str = "little", max_memory=None, coarse_points: int = 256, dense_points: int = 4096,
                    sampling: str = "poisson", min_area: float | None = None, seed: int = 0,
                    cache=None, jobs: int | None = None, scheduler=None,
@@ -129,13 +134,10 @@ def sampled_levels(source, *, levels: int | None = None, isovalues=None, value_r
 
 
 def _sampled_levels(ex: Executor, source, opts: Options) -> SampledLevels:
-    inp = resolve_input(source, opts.levels, opts.read)
     sa = opts.sampling
-    area_floor = MIN_AREA_CELLS * inp.cell_area if opts.levels.min_area is None else opts.levels.min_area
 
-    # 1. levels and components
-    level_fps = inp.fingerprints() if ex.cache is not None else [None] * len(inp.builders)
-    level_keys = [stage_key("levels", level=fp, min_area=area_floor) if fp else None for fp in level_fps]
+    def floor_of(inp: InputSet) -> float:
+        return MIN_AREA_CELLS * inp.cell_area if opts.levels.min_area is None else opts.levels.min_area
 
     def ship_level(i, args):  # a volume level's volume goes once to all workers, not once per call
         build = args[0]
@@ -146,8 +148,23 @@ def _sampled_levels(ex: Executor, source, opts: Options) -> SampledLevels:
     # each level's meshes go to the run's mesh file as the level arrives: never all of them in memory
     spill = MeshSpill(ex.scratch())
     ex.keep(spill)
-    built = ex.memo_map("levels", "surfaces", level_keys, [(b, area_floor) for b in inp.builders],
-                        ship=ship_level, keep=lambda res: (spill.put(res[0]), res[1], res[2]))
+    why: list = []
+    if opts.levels.levels == "auto":  # 1. levels chosen adaptively (pcsel.adaptive), then spilled in order
+        from .adaptive import search
+
+        auto = search(ex, source, opts, floor_of, ship=ship_level)
+        inp, area_floor, level_keys, why = auto.input, auto.area_floor, auto.level_keys, auto.why
+        built = [(spill.put(c), d, n) for c, d, n in auto.built]
+        del auto
+    else:
+        inp = resolve_input(source, opts.levels, opts.read)
+        area_floor = floor_of(inp)
+
+        # 1. levels and components
+        level_fps = inp.fingerprints() if ex.cache is not None else [None] * len(inp.builders)
+        level_keys = [stage_key("levels", level=fp, min_area=area_floor) if fp else None for fp in level_fps]
+        built = ex.memo_map("levels", "surfaces", level_keys, [(b, area_floor) for b in inp.builders],
+                            ship=ship_level, keep=lambda res: (spill.put(res[0]), res[1], res[2]))
     notes = list(inp.notes)  # the builders' notes after the input's, in level order
     for _c, _d, level_notes in built:
         notes += [n for n in level_notes if n not in notes]
@@ -193,13 +210,14 @@ def _sampled_levels(ex: Executor, source, opts: Options) -> SampledLevels:
             if key:
                 ids[(i, k)] = f"{key}:{k}"
     return SampledLevels(inp, level_list, coarse, dense, area_floor, largest, largest_points, resolution,
-                         coarse_ids, dense_ids, level_keys, notes)
+                         coarse_ids, dense_ids, level_keys, notes, why)
 
 
 # ----------------------------------------------------------------------------- driver
 
-def select(source, *, epsilon: float, levels: int | None = None, isovalues=None, value_range=None,
-           isovalue: float | None = None, spacing=None, shape=None, dtype=None, byteorder: str = "little",
+def select(source, *, epsilon: float, levels: int | str | None = None, isovalues=None, value_range=None,
+           isovalue: float | None = None, max_levels: int | None = None, grid_levels: int | None = None,
+           event_tolerance: float | None = None, spacing=None, shape=None, dtype=None, byteorder: str = "little",
            max_memory=None,
            coarse_points: int = 256, dense_points: int = 4096, sampling: str = "poisson",
            min_area: float | None = None, measure: str = "uniform", refinement: str = "greedy",
@@ -220,9 +238,17 @@ def select(source, *, epsilon: float, levels: int | None = None, isovalues=None,
     epsilon : float
         Hausdorff tolerance: in units of the smallest voxel spacing for
         volumes (the paper's "cell size"), in world units for surfaces.
-    levels : int, optional
+    levels : int or "auto", optional
         Number of isovalues evenly spaced strictly inside the data range (or
         ``value_range``): ``lo + (i + 1)(hi - lo)/(levels + 1)``. Default 32.
+        ``"auto"`` (volumes swept over isovalues): a uniform grid of
+        ``grid_levels`` refined where matched components of consecutive levels
+        differ by more than epsilon and around every change in the component
+        count (:mod:`pcsel.adaptive`); ``levels[].why`` records each level's reason.
+    max_levels, grid_levels, event_tolerance : optional
+        ``levels="auto"`` only: the budget of levels in all (default 128), the
+        starting grid (default 16) and the width events are bracketed to, as a
+        fraction of the value range (default 0.005).
     isovalues : sequence of float, optional
         Explicit isovalues (sorted for you; must not repeat).
     value_range : (lo, hi), optional
@@ -246,8 +272,10 @@ def select(source, *, epsilon: float, levels: int | None = None, isovalues=None,
         Default: 4 cell areas for volumes, 0 for surfaces.
     measure : {"uniform", "integer"}
         Masses of the MCF problem (see :func:`pcsel.transport.transport_plan`).
-    refinement : {"greedy", "split"}
-        Path subdivision scheme (see :mod:`pcsel.refinement`).
+    refinement : {"greedy", "split", "optimal"}
+        Path subdivision scheme (see :mod:`pcsel.refinement`): the paper's
+        growing windows, splitting at the worst node, or the fewest
+        representatives (a shortest path over the feasible windows).
     deviation : {"surface", "samples"}
         How a node's deviation from an interpolate is measured. ``surface``
         (default): between the surfaces themselves -- the end meshes advected
@@ -398,7 +426,8 @@ def _select(ex: Executor, sl: SampledLevels, opts: Options) -> Selection:
     return Selection(
         version=__version__, parameters=parameters,
         levels=[dict(index=lv.index, value=lv.value, source=lv.source, components=len(lv.components),
-                     dropped=[float(a) for a in lv.dropped_areas]) for lv in level_list],
+                     dropped=[float(a) for a in lv.dropped_areas], **({"why": sl.why[lv.index]} if sl.why else {}))
+                for lv in level_list],
         components=components, edges=edges, paths=paths, segments=segments, representatives=reps,
         surfaces={(lv.index, k): c for lv in level_list for k, c in enumerate(lv.components)},
         coarse=coarse, dense=dense, notes=notes,

@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from .components import Component
-from .errors import InputError
+from .errors import InputError, ParameterError
 from .matching import Edge, Node
 
 __all__ = ["Selection", "ComponentRecord", "SegmentRecord", "SCHEMA_VERSION", "check_output", "validate_document"]
@@ -148,6 +148,80 @@ class Selection:
     def is_representative(self, node) -> bool:
         return tuple(node) in set(self.representatives)
 
+    # ------------------------------------------------------------------ Open3D
+    def _node(self, node, func: str) -> tuple[int, int]:
+        try:
+            key = (int(node[0]), int(node[1]))
+            ok = len(node) == 2
+        except (TypeError, ValueError, IndexError):
+            ok = False
+        if not ok or key not in {c.node for c in self.components}:
+            raise ParameterError(f"The 'node' parameter of Selection.{func} must be a (level, component) of the "
+                                 f"selection's components. Got {node!r} instead.")
+        return key
+
+    def _surface(self, node, func: str) -> Component:
+        key = self._node(node, func)
+        comp = self.surfaces.get(key)
+        if comp is None:
+            raise InputError(f"L{key[0]}:{key[1]}: the selection holds no surface for it (loaded from a results "
+                             f"folder without surfaces.zarr?).")
+        return comp
+
+    def mesh(self, node):
+        """The component's surface as an ``open3d.geometry.TriangleMesh`` (a new copy).
+
+        The triangles the run used: the marching-cubes mesh of a volume level,
+        the mesh a level gave, or the tessellation of an analytic surface
+        (:mod:`pcsel.surfaces`). No normals are set (``mesh.compute_vertex_normals()``).
+
+        Raises
+        ------
+        ParameterError
+            ``node`` is not one of the selection's components.
+        InputError
+            The component is a point cloud (its level gave no triangles): it has
+            no mesh; :meth:`cloud` gives its points (``stage="vertices"``).
+        """
+        import open3d as o3d
+
+        from .sampling import _buffer
+
+        comp = self._surface(node, "mesh")
+        if comp.is_cloud:
+            key = self._node(node, "mesh")
+            raise InputError(f"L{key[0]}:{key[1]}: a point cloud (its level gave no triangles) has no mesh; "
+                             f"use sel.cloud(node, stage='vertices') for its points.")
+        return o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(_buffer(comp.vertices, np.float64)),
+                                         o3d.utility.Vector3iVector(_buffer(comp.triangles, np.int32)))
+
+    def cloud(self, node, stage: str = "dense"):
+        """One of the component's point clouds as an ``open3d.geometry.PointCloud`` (a new copy).
+
+        ``stage``: ``"dense"`` (refinement, the default) or ``"coarse"``
+        (matching) -- the clouds the run sampled --, or ``"vertices"``: the
+        component's own vertices (a cloud input's points).
+        """
+        import open3d as o3d
+
+        from .errors import check_choice
+        from .sampling import _buffer
+
+        check_choice("stage", stage, "Selection.cloud", ("dense", "coarse", "vertices"))
+        if stage == "vertices":
+            pts = self._surface(node, "cloud").vertices
+        else:
+            key = self._node(node, "cloud")
+            store = self.dense if stage == "dense" else self.coarse
+            if key not in store:
+                raise InputError(f"L{key[0]}:{key[1]}: the selection holds no {stage} cloud for it.")
+            pts = store[key]
+        return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(_buffer(pts, np.float64)))
+
+    def representative_meshes(self) -> list:
+        """:meth:`mesh` of every representative, in the order of :attr:`representatives`."""
+        return [self.mesh(n) for n in self.representatives]
+
     # ------------------------------------------------------------------ json
     def to_dict(self) -> dict:
         """The content of ``selection.json``."""
@@ -198,7 +272,8 @@ class Selection:
         with one ``renameat2(RENAME_EXCHANGE)`` on Linux (two renames
         elsewhere), so a crash or ``SIGKILL`` at any point leaves either the
         old folder or the complete new one. Hidden leftovers of killed runs
-        are removed by the next save.
+        are removed by the next save. When ``directory`` is a symbolic link,
+        the results go where it points (the link stays a link).
 
         Raises
         ------
@@ -207,13 +282,15 @@ class Selection:
             inside, or contains) the input folder, or cannot be written (disk
             full, read-only); the old folder is then untouched.
         """
-        out = Path(directory)
-        check_output(out, self.parameters.get("source"), overwrite)
+        given = out = Path(directory)
+        if out.is_symlink():  # a linked results folder is written where the link points; the link stays
+            out = Path(os.path.realpath(out))
+        check_output(given, self.parameters.get("source"), overwrite)
         parent = out.parent if str(out.parent) else Path(".")
         try:
             parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            raise InputError(f"{out}: cannot create its parent folder ({exc.strerror or exc}).") from None
+            raise InputError(f"{given}: cannot create its parent folder ({exc.strerror or exc}).") from None
         _clean_stale(parent, out.name)
         tmp = parent / f".{out.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
         try:
@@ -225,12 +302,12 @@ class Selection:
                 os.rename(tmp, out)
         except OSError as exc:
             shutil.rmtree(tmp, ignore_errors=True)
-            raise InputError(f"{out}: cannot write results ({exc.strerror or exc}); "
+            raise InputError(f"{given}: cannot write results ({exc.strerror or exc}); "
                              f"{'the old folder is unchanged' if out.exists() else 'nothing was written'}.") from None
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
-        return out
+        return given
 
     def _write(self, folder: Path) -> None:
         from .io import write_ply
@@ -320,6 +397,14 @@ class Selection:
 
         return write_report(self, path, **kwargs)
 
+    def _repr_html_(self) -> str:
+        """Jupyter's view: the summary and the graph view of ``pcsel report`` (the same page, in an
+        ``<iframe srcdoc>``, no network needed), without renders so it is ready at once; see
+        :mod:`pcsel.viz.notebook` (``show(sel, thumbnails=...)`` adds them)."""
+        from .viz.notebook import notebook_html
+
+        return notebook_html(self)
+
 
 #: Rows per chunk of a stored ragged array (also the rows held in memory at
 #: once while writing it).
@@ -345,7 +430,9 @@ def _write_ragged(path: Path, nodes, arrays: dict) -> dict:
     from .cache import fingerprint_array
     from .stages import offsets_of
 
-    g = zarr.open_group(str(path), mode="w")
+    from .cache import local_zarr
+
+    g = zarr.open_group(local_zarr(path), mode="w")  # never str(path): "a::b" would be read as a URL
     node_array = np.asarray(nodes, dtype=np.int64).reshape(-1, 2)
     g.create_array("nodes", data=node_array)
     sums = {"nodes": fingerprint_array(node_array)}
@@ -395,7 +482,7 @@ def _read_ragged(path: Path, nodes, sums: dict | None = None, js: Path | None = 
     """
     import zarr
 
-    from .cache import fingerprint_array
+    from .cache import fingerprint_array, local_zarr
     from .stages import unragged
 
     if not path.exists():
@@ -404,7 +491,7 @@ def _read_ragged(path: Path, nodes, sums: dict | None = None, js: Path | None = 
         return {}
     verify = js is not None or sums is not None
     if sums is None and js is None:
-        g = zarr.open_group(str(path), mode="r")
+        g = zarr.open_group(local_zarr(path, read_only=True), mode="r")
         sums = {name: None for name in set(g.array_keys())
                 | {f"{grp}/{a}" for grp in g.group_keys() for a in g[grp].array_keys()}}
     elif sums is None:
@@ -426,7 +513,7 @@ def _read_ragged(path: Path, nodes, sums: dict | None = None, js: Path | None = 
         return a
 
     try:
-        g = zarr.open_group(str(path), mode="r")
+        g = zarr.open_group(local_zarr(path, read_only=True), mode="r")
         found = set(g.array_keys()) | {f"{grp}/{a}" for grp in g.group_keys() for a in g[grp].array_keys()}
         if found != set(sums):
             missing, extra = sorted(set(sums) - found), sorted(found - set(sums))
@@ -463,6 +550,8 @@ def _read_ragged(path: Path, nodes, sums: dict | None = None, js: Path | None = 
 
 _MISSING = object()
 _KINDS = ("isovalues", "time-series", "surfaces")
+#: Why a level is there (``levels[].why``, written by ``levels="auto"``: :data:`pcsel.adaptive.WHY`).
+_WHY = ("grid", "change", "event")
 _HEX40 = re.compile(r"^[0-9a-f]{40}$")
 
 
@@ -580,6 +669,23 @@ class _Nullable(_Rule):
                 if not bad.path:
                     bad.rule += " or null"
                 raise
+
+
+class _AnyOf(_Rule):
+    """A value any one of ``rules`` takes."""
+
+    def __init__(self, *rules: _Rule, text: str):
+        super().__init__()
+        self.rules, self.text = rules, text
+
+    def check(self, value, ctx):
+        for rule in self.rules:
+            try:
+                rule.validate(value, ctx)
+                return
+            except _Invalid:
+                continue
+        raise _Invalid(self.text, value)
 
 
 class _Flat(_Rule):
@@ -766,7 +872,7 @@ def _segment_then(s, ctx):
 
 def _schema():
     from . import options
-    from .options import MEASURES, METHODS, REFINEMENTS, SAMPLINGS
+    from .options import BYTEORDERS, MEASURES, METHODS, REFINEMENTS, SAMPLINGS
 
     deviations = getattr(options, "DEVIATIONS", None)
     node = _NodeRule()
@@ -776,19 +882,25 @@ def _schema():
         "parameters": _Obj({
             "source": _Str(), "kind": _Choice(*_KINDS),
             "epsilon": _Num(gt=0), "epsilon_unit": _Num(gt=0), "epsilon_world": _Num(gt=0),
-            "levels": _Nullable(_Int(1)), "isovalues": _Nullable(_List(_Num())),
+            "levels": _Nullable(_AnyOf(_Int(1), _Choice("auto"), text='an integer >= 1 or "auto"')), "isovalues": _Nullable(_List(_Num())),
             "value_range": _Nullable(_List(_Num(), min=2, max=2)), "isovalue": _Nullable(_Num()),
             "spacing": _Nullable(_List(_Num(gt=0), min=1, max=3)),
+            "shape": _Nullable(_List(_Int(1), min=3, max=3)), "dtype": _Nullable(_Str()),
+            "byteorder": _Nullable(_Choice(*BYTEORDERS)),
             "coarse_points": _Int(1), "dense_points": _Int(1), "sampling": _Choice(*SAMPLINGS),
             "min_area": _Num(ge=0), "measure": _Choice(*MEASURES), "refinement": _Choice(*REFINEMENTS),
             "seed": _Int(0), "resolution": _Nullable(_Num(ge=0)), "method": _Choice(*METHODS),
             "carried_from": _Nullable(_Num(gt=0)),
             **({"deviation": _Choice(*deviations)} if deviations else {}),
-        }, optional=("source", "kind", "levels", "isovalues", "value_range", "isovalue", "spacing",
+            "grid_levels": _Int(2), "max_levels": _Int(2), "event_tolerance": _Num(gt=0),
+        }, optional=("source", "kind", "levels", "isovalues", "value_range", "isovalue", "spacing", "shape", "dtype",
+                     "byteorder",
                      "coarse_points", "dense_points", "sampling", "measure", "refinement", "seed",
-                     "resolution", "method", "carried_from", "deviation"), extra=_Flat(), then=_parameters_then),
+                     "resolution", "method", "carried_from", "deviation", "grid_levels", "max_levels",
+                     "event_tolerance"), extra=_Flat(), then=_parameters_then),
         "levels": _List(_Obj({"index": _Int(0), "value": _Num(), "source": _Str(), "components": _Int(0),
-                              "dropped": _List(_Num(ge=0))}, extra=_Flat()), then=_levels_then),
+                              "dropped": _List(_Num(ge=0)), "why": _Choice(*_WHY)}, optional=("why",),
+                             extra=_Flat()), then=_levels_then),
         "components": _List(_Obj({
             "level": _Int(0, hi=lambda ctx: len(ctx["levels"]) - 1), "component": _Int(0), "area": _Num(ge=0),
             "points": _Obj({"coarse": _Int(0), "dense": _Int(0)}), "centroid": _List(_Num(), min=3, max=3),

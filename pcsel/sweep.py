@@ -9,13 +9,21 @@ memory, and shared by all epsilons. The re-refinements themselves are not
 stored in a stage cache; with an input (not a results folder) and a
 ``cache``, the one :func:`pcsel.select` run it starts from is.
 
+Any refinement (``greedy``, ``split``, ``optimal``: the selection's own
+``parameters.refinement``) and any levels, ``levels="auto"`` included: from an
+input, the one select runs at the smallest epsilon, whose auto levels (the
+most: a smaller epsilon splits a superset of the intervals) serve every
+epsilon of the sweep; with a ``cache`` each of them is read back from the
+``levels`` stage by the next sweep or select that needs it.
+
 The count never rises as epsilon grows -- by construction
 ------------------------------------------------------------
 A selection that keeps every dropped node within ``eps`` of the
 interpolation between its two representatives keeps it within any
 ``eps' > eps`` too: it is a valid selection at ``eps'``. The greedy
 refinement itself is not monotone in general (a longer first window moves
-where the second one starts). So the sweep visits the epsilons in increasing
+where the second one starts); the exact optimum is (every window feasible at
+``eps`` is feasible at ``eps'``), ``optimal`` with its bound nearly always. So the sweep visits the epsilons in increasing
 order and, when the greedy result at ``eps'`` has more representatives than
 the best valid one found at a smaller ``eps``, reports that smaller
 selection instead (``carried_from`` names the epsilon it came from). Every

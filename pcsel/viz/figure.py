@@ -16,15 +16,48 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError, PcselError
+from ..errors import InputError, ParameterError, PcselError, check_int
 from .layout import graph_layout
 from .render import PATH_COLORS, Progress, get_renderer, render_thumbnails
 from .view import view_scene
 
-__all__ = ["write_figure"]
+__all__ = ["write_figure", "figure_path", "FIGURE_FORMATS", "DEFAULT_NAME"]
+
+#: File extensions a figure can be written as (matplotlib picks the format from it).
+FIGURE_FORMATS = (".png", ".pdf", ".svg", ".svgz", ".eps", ".ps", ".jpg", ".jpeg", ".tif", ".tiff", ".webp")
+#: The file written when the path given is an existing folder.
+DEFAULT_NAME = "figure.png"
+
+
+def figure_path(path, param: str = "'path'", func: str = "write_figure") -> Path:
+    """The file a figure given ``path`` is written to, checked before anything is rendered.
+
+    An existing folder gets :data:`DEFAULT_NAME` inside it (as ``pcsel report``
+    writes ``report.html`` into a folder); any other path must end in one of
+    :data:`FIGURE_FORMATS` (matplotlib would otherwise add ``.png`` to the
+    name and write another file than the one asked for).
+
+    Raises
+    ------
+    ParameterError
+        One line naming ``param``, the accepted extensions listed.
+    """
+    out = Path(path)
+    if out.is_dir():
+        return out / DEFAULT_NAME
+    if out.suffix.lower() not in FIGURE_FORMATS:
+        raise ParameterError(f"The {param} parameter of {func} must be a folder or a file name ending in "
+                             f"{', '.join(FIGURE_FORMATS)}. Got {str(out)!r} instead.")
+    if any(p.exists() and not p.is_dir() for p in out.parents):
+        raise ParameterError(f"The {param} parameter of {func} must be a file in a folder; {str(out)!r} is "
+                             f"inside a file.")
+    return out
 
 BASELINE_COLORS = ["#2e7d32", "#8e24aa", "#ef6c00", "#00838f", "#5d4037"]
 MAX_STRIP = 24
+#: ``levels="auto"``: the mark under a level inserted for a change in its neighbours' surfaces or an event
+#: (grid levels are unmarked).
+WHY_MARKS = {"change": ("o", "#1565c0", "level: change"), "event": ("D", "#e65100", "level: event")}
 
 
 def _matplotlib():
@@ -51,7 +84,8 @@ def write_figure(sel, path, *, cache_dir=None, cache=None, thumbnails: dict | No
     ----------
     sel : Selection
     path : path
-        Output file; its suffix picks the format.
+        Output file; its suffix picks the format (:data:`FIGURE_FORMATS`). An
+        existing folder gets ``figure.png`` inside it.
     cache_dir : path, optional
         Thumbnail cache (``RESULTS/thumbnails``).
     cache : None, path, URL or pcsel.cache.Cache, optional
@@ -66,9 +100,11 @@ def write_figure(sel, path, *, cache_dir=None, cache=None, thumbnails: dict | No
     Returns
     -------
     Path
+        The file written.
     """
+    out = figure_path(path)  # before anything is rendered
+    dpi = check_int("dpi", dpi, "write_figure")
     Figure = _matplotlib()
-    out = Path(path)
     if thumbnails is None:
         thumbnails = render_thumbnails(sel, cache_dir=cache_dir, cache=cache, progress=progress)
     layout = graph_layout(sel)
@@ -146,6 +182,10 @@ def write_figure(sel, path, *, cache_dir=None, cache=None, thumbnails: dict | No
             k = names.index(name)
             ax.plot(x + half - 0.1 - 0.2 * k, y + half - 0.1, marker="v", ms=5,
                     color=BASELINE_COLORS[k % len(BASELINE_COLORS)], zorder=4, ls="none")
+    for why, (marker, colour, _label) in WHY_MARKS.items():  # levels="auto": why each inserted level is there
+        xs = [lv["index"] for lv in sel.levels if lv.get("why") == why]
+        if xs:
+            ax.plot(xs, [-(rows - 1) - 0.52] * len(xs), marker=marker, ms=4, ls="none", color=colour, zorder=4)
     ax.set_xlim(-0.6, cols - 0.4)
     ax.set_ylim(-(rows - 1) - 0.6, 0.6)
     ax.set_aspect("equal")
@@ -164,7 +204,13 @@ def write_figure(sel, path, *, cache_dir=None, cache=None, thumbnails: dict | No
 
         handles.append(Line2D([], [], marker="v", ls="none", color=BASELINE_COLORS[k % len(BASELINE_COLORS)],
                               label=f"{name} ({len(sel.baselines[name])})"))
-    fig.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.02, 0.0), ncol=len(handles),
+    for why, (marker, colour, label) in WHY_MARKS.items():
+        count = sum(1 for lv in sel.levels if lv.get("why") == why)
+        if count:
+            from matplotlib.lines import Line2D
+
+            handles.append(Line2D([], [], marker=marker, ls="none", color=colour, label=f"{label} ({count})"))
+    fig.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.02, 0.0), ncol=min(len(handles), 5),
                frameon=False, fontsize=8)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -114,7 +114,7 @@ def report_data(sel, thumbnails: dict, *, title: str | None = None) -> dict:
         title=title or f"pcsel: {p.get('source', 'selection')}",
         stats=stats,
         epsilon=eps, epsilon_world=float(p.get("epsilon_world", eps)), deviation=deviation_text(p),
-        levels=[dict(index=lv["index"], value=lv["value"]) for lv in sel.levels],
+        levels=[dict(index=lv["index"], value=lv["value"], why=lv.get("why")) for lv in sel.levels],
         nodes=nodes,
         edges=[dict(source=_id(e.source), target=_id(e.target), distance=float(e.distance),
                     path=path_of.get(tuple(e.source), 0)) for e in sel.edges],

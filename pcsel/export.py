@@ -36,9 +36,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -140,31 +137,11 @@ def export_vtk(sel, folder, *, all: bool = False, overwrite: bool = False, resul
         The folder is refused (:func:`check_export_folder`) or cannot be
         written; nothing is then changed.
     """
-    from .selection import _clean_stale, _replace_folder
+    from .selection import write_folder
 
     out = Path(folder)
     check_export_folder(out, overwrite, results)
-    parent = out.parent if str(out.parent) else Path(".")
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"{out}: cannot create its parent folder ({exc.strerror or exc}).") from None
-    _clean_stale(parent, out.name)
-    tmp = parent / f".{out.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-    try:
-        tmp.mkdir()
-        nodes = _write(sel, tmp, all)
-        if out.exists():
-            _replace_folder(tmp, out)
-        else:
-            os.rename(tmp, out)
-    except OSError as exc:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise InputError(f"{out}: cannot write the export ({exc.strerror or exc}); "
-                         f"{'the old folder is unchanged' if out.exists() else 'nothing was written'}.") from None
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    nodes = write_folder(out, lambda tmp: _write(sel, tmp, all), "the export")
     return VtkExport(out, out / "representatives.vtm", out / "graph.vtp", nodes)
 
 

@@ -1222,7 +1222,7 @@ def _check_vtk_header(path: Path, data: bytes) -> tuple[str, dict]:
         head = data[:_MAX_HEADER]
         start = head.find(b"<VTKFile")
         if start < 0:
-            raise _header_fail(path, f"not a VTK XML file (no <VTKFile> element in its first 64 KiB).")
+            raise _header_fail(path, "not a VTK XML file (no <VTKFile> element in its first 64 KiB).")
         end = head.find(b">", start)
         attrs = _vtk_attrs(head[start:end if end > 0 else len(head)])
         want = _VTK_XML_TYPE[suffix]

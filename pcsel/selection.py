@@ -286,27 +286,7 @@ class Selection:
         if out.is_symlink():  # a linked results folder is written where the link points; the link stays
             out = Path(os.path.realpath(out))
         check_output(given, self.parameters.get("source"), overwrite)
-        parent = out.parent if str(out.parent) else Path(".")
-        try:
-            parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise InputError(f"{given}: cannot create its parent folder ({exc.strerror or exc}).") from None
-        _clean_stale(parent, out.name)
-        tmp = parent / f".{out.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-        try:
-            tmp.mkdir()
-            self._write(tmp)
-            if out.exists():
-                _replace_folder(tmp, out)
-            else:
-                os.rename(tmp, out)
-        except OSError as exc:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise InputError(f"{given}: cannot write results ({exc.strerror or exc}); "
-                             f"{'the old folder is unchanged' if out.exists() else 'nothing was written'}.") from None
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
+        write_folder(out, self._write, "results", shown=given)
         return given
 
     def _write(self, folder: Path) -> None:
@@ -1058,6 +1038,39 @@ def _exchange(a: Path, b: Path) -> bool:
     if err in (errno.ENOSYS, errno.EINVAL, errno.ENOTSUP, errno.EPERM):
         return False  # old kernel or a file system without RENAME_EXCHANGE
     raise OSError(err, os.strerror(err), str(b))
+
+
+def write_folder(out: Path, write, what: str, shown: Path | None = None):
+    """Write folder ``out`` atomically: ``write(tmp)`` fills a hidden sibling, which is then swapped in.
+
+    A crash at any point leaves the old folder or the complete new one
+    (:func:`_replace_folder`); leftovers of killed writes are removed first.
+    Returns what ``write`` returns. An ``OSError`` is one :class:`InputError`
+    naming ``shown`` (default ``out``) and ``what`` was being written.
+    """
+    shown = out if shown is None else shown
+    parent = out.parent if str(out.parent) else Path(".")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{shown}: cannot create its parent folder ({exc.strerror or exc}).") from None
+    _clean_stale(parent, out.name)
+    tmp = parent / f".{out.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    try:
+        tmp.mkdir()
+        got = write(tmp)
+        if out.exists():
+            _replace_folder(tmp, out)
+        else:
+            os.rename(tmp, out)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise InputError(f"{shown}: cannot write {what} ({exc.strerror or exc}); "
+                         f"{'the old folder is unchanged' if out.exists() else 'nothing was written'}.") from None
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return got
 
 
 def _replace_folder(new: Path, out: Path) -> None:

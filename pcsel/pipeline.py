@@ -46,8 +46,10 @@ from .inputs import FrameLevel, InputSet, VolumeLevel, resolve_input
 from .level import Level, MeshSpill, SpilledLevel
 from .matching import Edge, Node, build_paths, match_levels
 from .options import Options, RunOptions
+from .refinement import chunk_starts, join_chunks
 from .sampling import cloud_counts
 from .selection import ComponentRecord, SegmentRecord, Selection
+from .stages import _run_refinement
 
 __all__ = ["Progress", "SampledLevels", "sampled_levels", "sampling_resolution", "select"]
 
@@ -384,34 +386,63 @@ def _select(ex: Executor, sl: SampledLevels, opts: Options) -> Selection:
     ex.report("matching", max(n - 1, 0), max(n - 1, 0))
     paths = build_paths([len(lv.components) for lv in level_list], edges)
 
-    # 4. refinement
+    # 4. refinement: one task per path, or per chunk of a path's greedy walk (refinement.join_chunks)
     surface = rf.deviation == "surface"
     radius = deviation_radius(sl.resolution) if surface else None
-    args, keys = [], []
+    tasks = []  # (path index, base arguments, base key parts or None)
     for path in paths:
         clouds = [sl.dense[node] for node in path]
         areas = [_area_of(level_list, node) for node in path]
         ids = [sl.dense_ids.get(node) for node in path] if ex.cache is not None else None
-        extra, key_extra = (), {}
+        extra, key_extra = ("samples", None, None, None), {}
         if surface:
             mesh_ids = ([f"{sl.level_keys[lv]}:{k}" if sl.level_keys[lv] else None for lv, k in path]
                         if ex.cache is not None else None)
             extra = ("surface", [level_list[lv].components[k] for lv, k in path], mesh_ids, radius)
             key_extra = dict(deviation="surface", meshes=mesh_ids, radius=radius)
-        args.append((clouds, areas, eps_world, rf.refinement, rf.measure, sa.seed, ex.cache, ids, *extra))
-        keys.append(stage_key("refinement", clouds=ids, areas=areas, epsilon=eps_world, method=rf.refinement,
-                              measure=rf.measure, seed=tseed, **key_extra)
-                    if ids and all(ids) and (not surface or all(key_extra["meshes"])) else None)
+        key = (dict(clouds=ids, areas=areas, epsilon=eps_world, method=rf.refinement, measure=rf.measure,
+                    seed=tseed, **key_extra)
+               if ids and all(ids) and (not surface or all(key_extra["meshes"])) else None)
+        tasks.append(((clouds, areas, eps_world, rf.refinement, rf.measure, sa.seed, ex.cache, ids, *extra), key))
+    starts = _chunks(ex, paths, level_list, sl.dense, rf.refinement, surface)
+    args, keys, owner = [], [], []
+    for p, ((base, key), st) in enumerate(zip(tasks, starts)):
+        for c, start in enumerate(st):
+            until = st[c + 1] if c + 1 < len(st) else None
+            args.append((*base, start, until))
+            chunk = {} if len(st) == 1 else dict(start=start, until=until)
+            keys.append(stage_key("refinement", **key, **chunk) if key is not None else None)
+            owner.append((p, start))
     refined = ex.memo_map("refinement", "refinement", keys, args)
     segments: list[SegmentRecord] = []
     fallbacks = 0
-    for p, (path, (segs, inner)) in enumerate(zip(paths, refined)):
+
+    def account(inner) -> None:
+        nonlocal fallbacks
         if inner is not None:
             ex.reuse.merge(inner)
             fallbacks += inner.computed["dense-fallback"]
+
+    by_path: dict[int, list] = {}
+    for (p, start), (segs, inner) in zip(owner, refined):
+        account(inner)
+        by_path.setdefault(p, []).append((start, segs))
+    for p, path in enumerate(paths):
+        chunks = by_path[p]
+        if len(chunks) == 1:
+            segs = chunks[0][1]
+        else:
+            base = tasks[p][0]
+
+            def resume(pos, targets, base=base):  # a walk that met no later chunk: on, here
+                got, inner = _run_refinement(*base, pos, targets)
+                account(inner)
+                return got
+
+            segs = join_chunks(len(path), chunks, resume)
         for seg in segs:
             segments.append(SegmentRecord(p, tuple(path[seg.start: seg.end + 1]), seg.deviations))
-    ex.report("refinement", len(paths), len(paths))
+    ex.report("refinement", len(args), len(args))
     if fallbacks:
         notes.append(f"{fallbacks} interpolation plan(s) could not be certified by the sparse transport solver "
                      f"and were re-solved exactly by the dense solver (method 'dense-fallback').")
@@ -457,6 +488,33 @@ def deviation_radius(resolution: float | None) -> float | None:
     from .deviation import default_radius
 
     return default_radius(resolution) if resolution is not None and resolution > 0 else None
+
+
+def _chunks(ex: Executor, paths, levels: list[Level], dense, method: str, surface: bool) -> list[list[int]]:
+    """Where each path's refinement tasks start: ``[0]``, or several chunks of its greedy walk.
+
+    With several workers, a path holding more than one worker's share of the
+    work (its nodes' vertex counts, surface deviation; dense points, samples)
+    is walked from ``round(share)`` starts at once (:func:`pcsel.refinement.join_chunks`
+    joins them into the one walk from 0): one long path no longer holds the
+    whole stage on one worker. Never changes a result: only where it runs.
+    """
+    workers = ex.jobs if not ex.on_dask else max(ex.jobs, 2)
+    if method != "greedy" or workers < 2 or not paths:
+        return [[0] for _ in paths]
+
+    def weight(node) -> float:
+        if surface:
+            return float(levels[node[0]].components[node[1]].vertices.shape[0])
+        return float(dense[node].shape[0])
+
+    weights = [[weight(node) for node in path] for path in paths]
+    total = sum(sum(w) for w in weights)
+    out = []
+    for path, w in zip(paths, weights):
+        share = workers * sum(w) / total if total > 0 else 0.0
+        out.append(chunk_starts(len(path), round(share), w) if share >= 1.5 else [0])
+    return out
 
 
 def _area_of(levels: list[Level], node: Node) -> float:

@@ -40,12 +40,16 @@ from .interpolation import interpolate, interpolation_parameter
 from .transport import TransportPlan, transport_plan
 from .options import REFINEMENTS
 
-__all__ = ["Segment", "refine", "refine_path", "window_radius", "REFINEMENTS", "OPTIMAL_MAX_FAILURES"]
+__all__ = ["Segment", "refine", "refine_path", "window_radius", "chunk_starts", "join_chunks", "REFINEMENTS",
+           "OPTIMAL_MAX_FAILURES"]
 
 #: ``optimal``: after this many consecutive infeasible windows from one start, longer windows from that
 #: start are not tried (a heuristic bound: feasibility is not monotone in the window's length).
 #: None tries every window no proof excludes: the exact optimum.
 OPTIMAL_MAX_FAILURES: int | None = 3
+
+#: ``greedy`` on several workers: the fewest nodes a chunk of a path's walk starts with (:func:`chunk_starts`).
+MIN_CHUNK = 4
 
 
 PlanFn = Callable[[int, int], TransportPlan]
@@ -127,7 +131,7 @@ def refine_path(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: f
                 deviation_fn: DeviationFn | None = None,
                 window_deviation: WindowDeviationFn | None = None,
                 max_failures: int | None = OPTIMAL_MAX_FAILURES,
-                max_window: int | None = None) -> list[Segment]:
+                max_window: int | None = None, start: int = 0, until=None) -> list[Segment]:
     """Subdivide one path into segments whose ends represent it within ``epsilon``.
 
     Parameters
@@ -160,12 +164,16 @@ def refine_path(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: f
         ``max_failures`` consecutive infeasible ones, and never try windows
         longer than ``max_window`` steps (None: no bound; both None give the
         exact optimum). See :func:`_optimal`.
+    start, until : int, and int or collection of int or None
+        ``greedy`` only: walk from node ``start`` (not 0) and stop at the
+        first segment start at or past ``until`` (or in it, a collection) --
+        one chunk of a walk split over several workers (:func:`join_chunks`).
 
     Returns
     -------
     list of Segment
         Consecutive segments covering the path; a path of one node gives one
-        segment ``(0, 0)``.
+        segment ``(0, 0)``. With ``start`` or ``until``: those of the chunk.
 
     Notes
     -----
@@ -179,11 +187,15 @@ def refine_path(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: f
         return []
     if n == 1:
         return [Segment(0, 0)]
+    chunked = start != 0 or until is not None
+    if chunked and (method != "greedy" or not 0 <= int(start) < n):
+        raise ParameterError(f"The 'start' and 'until' parameters of refine_path are for method 'greedy' and "
+                             f"a start in 0..{n - 1}. Got method {method!r}, start {start!r} instead.")
     if window_deviation is None:
         window_deviation = _samples_deviation(clouds, plan_fn, deviation_fn)
     args = (areas, float(epsilon), window_deviation)
     if method == "greedy":
-        return _greedy(n, *args)
+        return _greedy(n, *args, start=int(start), until=until)
     if method == "split":
         return _split(0, n - 1, *args)
     if method == "optimal":
@@ -208,10 +220,14 @@ def _samples_deviation(clouds, plan_fn: PlanFn | None, deviation_fn: DeviationFn
     return window_deviation
 
 
-def _greedy(n: int, *args) -> list[Segment]:
+def _greedy(n: int, *args, start: int = 0, until=None) -> list[Segment]:
+    """The greedy walk from ``start``; with ``until`` it stops at its first segment start after
+    ``start`` that is ``>= until`` (an int) or in ``until`` (a collection of positions)."""
     last = n - 1
     segments: list[Segment] = []
-    f, l, devs = 0, 1, []
+    if start >= last:
+        return segments
+    f, l, devs = start, start + 1, []
     while True:
         if l == last:
             segments.append(_exact(f, l, devs, *args))
@@ -222,6 +238,67 @@ def _greedy(n: int, *args) -> list[Segment]:
         else:
             segments.append(_exact(f, l, devs, *args))
             f, l, devs = l, l + 1, []
+            if until is not None and (f >= until if isinstance(until, int) else f in until):
+                return segments
+
+
+def chunk_starts(n: int, chunks: int, weights: Sequence[float] | None = None) -> list[int]:
+    """Where the greedy walks of a path split in ``chunks`` pieces start (:func:`join_chunks`).
+
+    The pieces hold about equal shares of ``weights`` (one per node, e.g. its
+    vertex count; equal by default), each at least :data:`MIN_CHUNK` nodes.
+    """
+    chunks = max(1, min(int(chunks), n // MIN_CHUNK))
+    w = np.ones(n) if weights is None else np.asarray(weights, dtype=np.float64)
+    cum = np.cumsum(w) - w
+    starts = [0]
+    for k in range(1, chunks):
+        s = int(np.searchsorted(cum, k * w.sum() / chunks))
+        if s - starts[-1] >= MIN_CHUNK and n - 1 - s >= MIN_CHUNK:
+            starts.append(s)
+    return starts
+
+
+def join_chunks(n: int, chunks: Sequence[tuple[int, list[Segment]]],
+                resume: Callable[[int, frozenset], list[Segment]]) -> list[Segment]:
+    """The greedy walk of a whole path from greedy walks begun at several positions.
+
+    ``chunks``: ``(start, segments)`` by increasing start, the first at 0;
+    each walk ran from its start until its first segment start at or past
+    the next chunk's start (:func:`_greedy` with ``until``), the last to the
+    path's end. The greedy is memoryless -- from a segment start on, its
+    segments depend on nothing before -- so once the walk from 0 reaches a
+    segment start that a later walk also reached, that walk's segments
+    continue it. Where it reaches none, ``resume(position, targets)`` walks
+    on from ``position`` until a start in ``targets`` (the later walks'
+    starts) or the end. The result is the segments of ``_greedy`` from 0.
+    """
+    at = []  # per chunk: segment start -> index of the segment that begins there (its end: past the last)
+    for _, segs in chunks:
+        idx = {s.start: i for i, s in enumerate(segs)}
+        if segs:
+            idx.setdefault(segs[-1].end, len(segs))
+        at.append(idx)
+    out: list[Segment] = []
+    k, i, pos = 0, 0, 0
+    while True:
+        segs = chunks[k][1][i:]
+        out += segs
+        if segs:
+            pos = segs[-1].end
+        if pos >= n - 1:
+            return out
+        nxt = next(((j, at[j][pos]) for j in range(k + 1, len(chunks)) if pos in at[j]), None)
+        if nxt is None:  # no later walk passed through here: walk on until one did
+            targets = frozenset(p for j in range(k + 1, len(chunks)) for p in at[j] if p > pos)
+            more = resume(pos, targets)
+            out += more
+            if more:
+                pos = more[-1].end
+            if pos >= n - 1 or not more:
+                return out
+            nxt = next((j, at[j][pos]) for j in range(k + 1, len(chunks)) if pos in at[j])
+        k, i = nxt
 
 
 def _split(f: int, l: int, *args) -> list[Segment]:
@@ -343,7 +420,8 @@ def refine(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: float,
            cache=None, cloud_ids: Sequence[str] | None = None, reuse=None,
            deviation: str = "samples", meshes: Sequence | None = None, mesh_ids: Sequence[str] | None = None,
            radius: float | None = None, memo: dict | None = None,
-           max_failures: int | None = OPTIMAL_MAX_FAILURES, max_window: int | None = None) -> list[Segment]:
+           max_failures: int | None = OPTIMAL_MAX_FAILURES, max_window: int | None = None,
+           start: int = 0, until=None) -> list[Segment]:
     """Segments of one path (:func:`refine_path`), with what its windows compute memoized.
 
     Parameters
@@ -373,6 +451,8 @@ def refine(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: float,
         over epsilons): plans, motions and exact deviations.
     max_failures, max_window
         ``optimal``'s bounds (:func:`refine_path`).
+    start, until
+        ``greedy``: one chunk of the walk (:func:`refine_path`).
     """
     from . import cache as _cache
     from .cache import Reuse, fingerprint_array, stage_key
@@ -416,7 +496,7 @@ def refine(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: float,
             return memoized("deviation", key, lambda: float(trees.hausdorff(o, pts)))
 
         return refine_path(clouds, areas, epsilon, method=method, plan_fn=plan_fn, deviation_fn=deviation_fn,
-                           max_failures=max_failures, max_window=max_window)
+                           max_failures=max_failures, max_window=max_window, start=start, until=until)
     if deviation != "surface":
         raise ParameterError(f"The 'deviation' parameter of refine must be 'samples' or 'surface'. "
                              f"Got {deviation!r} instead.")
@@ -534,7 +614,7 @@ def refine(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: float,
         return got
 
     return refine_path(clouds, areas, epsilon, method=method, window_deviation=window_deviation,
-                       max_failures=max_failures, max_window=max_window)
+                       max_failures=max_failures, max_window=max_window, start=start, until=until)
 
 
 def window_radius(radius: float | None, A: np.ndarray, B: np.ndarray) -> float:

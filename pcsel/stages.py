@@ -139,14 +139,14 @@ def _run_table(coarse_a, coarse_b, measure: str, seed: int):
 
 
 def _run_refinement(clouds, areas, epsilon, method, measure, seed, cache, cloud_ids, deviation="samples",
-                    meshes=None, mesh_ids=None, radius=None):
+                    meshes=None, mesh_ids=None, radius=None, start=0, until=None):
     from .cache import Reuse
     from .refinement import refine
 
     inner = Reuse()
     segments = refine(clouds, areas, epsilon, method=method, measure=measure, seed=seed,
                       cache=cache, cloud_ids=cloud_ids, reuse=inner, deviation=deviation, meshes=meshes,
-                      mesh_ids=mesh_ids, radius=radius)
+                      mesh_ids=mesh_ids, radius=radius, start=start, until=until)
     return segments, inner
 
 

@@ -140,3 +140,32 @@ def test_dask_cluster_gives_the_local_result(blob, local, tmp_path, dask_cluster
     r = Reuse()
     again = pcsel.select(blob, jobs=1, cache=tmp_path / "shared", reuse=r, **KW)
     assert as_json(again) == local and sum(r.computed.values()) == 0
+
+
+@pytest.mark.parametrize("deviation, starts", [("samples", ([0, 5, 10],)),
+                                               ("surface", ([0, 4, 9], [0, 6]))])
+def test_a_path_walked_in_chunks_gives_the_walk_from_0(deviation, starts, monkeypatch, tmp_path):
+    """The greedy walk of one long path split over the workers (pipeline._chunks) joins into the
+    sequential result, uncached and cached. On the surface measure (segments [0, 7], [7, 10],
+    [10, 15]) a chunk's walk stops inside another's segment: the join walks on (resume)."""
+    from pcsel import pipeline
+    from pcsel.datasets import distorted_sphere
+
+    vol = distorted_sphere(32)
+    kw = dict(epsilon=0.5, levels=16, coarse_points=48, dense_points=256, deviation=deviation)
+    whole = as_json(pcsel.select(vol, jobs=1, **kw))
+    assert max(len(p) for p in json.loads(whole)["paths"]) == 16
+    resumed = []
+    run = pipeline._run_refinement
+
+    def resume(*args):
+        resumed.append(args[-2])
+        return run(*args)
+    monkeypatch.setattr(pipeline, "_run_refinement", resume)
+    for k, st in enumerate(starts):
+        monkeypatch.setattr(pipeline, "_chunks", lambda ex, paths, *a, s=st: [s if len(p) == 16 else [0]
+                                                                               for p in paths])
+        assert as_json(pcsel.select(vol, jobs=2, **kw)) == whole, st
+        if k == 0:
+            assert as_json(pcsel.select(vol, jobs=2, cache=tmp_path / "c", **kw)) == whole, st
+    assert bool(resumed) == (deviation == "surface"), resumed

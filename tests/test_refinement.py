@@ -151,3 +151,70 @@ def test_default_deviation_reuses_one_tree_per_node(monkeypatch):
     segs = refine_path(clouds, areas, epsilon=1.0)
     assert [(s.start, s.end) for s in segs] == [(0, 7)]
     assert len(built) == 6  # the six interior nodes, each once, over all windows
+
+
+def _table_window(n, dev):
+    """A window_deviation reading a table dev(f, l, o), recording the windows it is asked."""
+    asked = []
+
+    def window_deviation(f, l, o, t, bound):
+        asked.append((f, l))
+        return dev(f, l, o)
+    return window_deviation, asked
+
+
+@pytest.mark.parametrize("chunks", [2, 3, 5])
+def test_chunked_greedy_walks_join_into_the_walk_from_0(chunks):
+    """join_chunks of walks begun at chunk_starts gives _greedy's segments exactly (values included), on
+    random tables whose segments are short (the walks meet), long (they do not: resume walks on) or mixed."""
+    from pcsel.refinement import chunk_starts, join_chunks
+
+    rng = np.random.default_rng(chunks)
+    resumed = 0
+    for trial in range(150):
+        n = int(rng.integers(2, 40))
+        p = [0.9, 0.5, 0.1][trial % 3]  # chance that a node is within epsilon: long or short segments
+        vals = {}
+
+        def dev(f, l, o):
+            return vals.setdefault((f, l, o), float(rng.random() < p) * 0.5 + float(rng.random()))
+        wd, _ = _table_window(n, dev)
+        whole = refine_path([np.zeros((1, 3))] * n, [1.0] * n, 1.0, window_deviation=wd)
+        starts = chunk_starts(n, chunks, rng.random(n) + 0.5)
+        assert starts[0] == 0 and starts == sorted(set(starts))
+        parts = []
+        for c, s in enumerate(starts):
+            until = starts[c + 1] if c + 1 < len(starts) else None
+            parts.append((s, refine_path([np.zeros((1, 3))] * n, [1.0] * n, 1.0, window_deviation=wd,
+                                         start=s, until=until)))
+
+        def resume(pos, targets):
+            nonlocal resumed
+            resumed += 1
+            assert pos not in targets and all(t > pos for t in targets)
+            return refine_path([np.zeros((1, 3))] * n, [1.0] * n, 1.0, window_deviation=wd, start=pos,
+                               until=targets)
+        assert join_chunks(n, parts, resume) == whole
+    assert resumed > 0  # some walks did not meet, and were walked on
+
+
+def test_chunk_starts_keep_chunks_of_min_chunk_nodes():
+    from pcsel.refinement import MIN_CHUNK, chunk_starts
+
+    assert chunk_starts(7, 2) == [0]  # too short to split
+    assert chunk_starts(32, 2) == [0, 16]
+    assert chunk_starts(32, 2, [1.0] * 16 + [3.0] * 16) == [0, 22]  # the first node with half the weight before it
+    for n in range(1, 60):
+        for k in range(1, 6):
+            s = chunk_starts(n, k)
+            assert all(b - a >= MIN_CHUNK for a, b in zip(s, s[1:])) and (len(s) == 1 or n - 1 - s[-1] >= MIN_CHUNK)
+
+
+def test_start_and_until_are_greedy_only():
+    from pcsel.errors import ParameterError
+
+    wd, _ = _table_window(10, lambda f, l, o: 0.0)
+    with pytest.raises(ParameterError, match="'start' and 'until'"):
+        refine_path([np.zeros((1, 3))] * 10, [1.0] * 10, 1.0, window_deviation=wd, method="split", start=3)
+    with pytest.raises(ParameterError, match="'start' and 'until'"):
+        refine_path([np.zeros((1, 3))] * 10, [1.0] * 10, 1.0, window_deviation=wd, start=10)

@@ -80,6 +80,9 @@ class _CheckedProgress:
 #: Seconds between a worker's checks that the process that started it is still there.
 PARENT_POLL = 0.2
 
+#: Bytes a local worker's memory may grow by before loky replaces it (loky's default: 300 MB).
+WORKER_GROWTH = 4 << 30
+
 
 def _die_with_parent(parent: int) -> None:
     """Initializer of the local worker processes: leave when ``parent`` (the run's process) is gone.
@@ -90,7 +93,19 @@ def _die_with_parent(parent: int) -> None:
     :data:`PARENT_POLL` seconds, or when the call it runs returns control to
     Python. What it was writing to the cache is never published half (see
     :mod:`pcsel.cache`).
+
+    It also raises loky's memory-leak limit to :data:`WORKER_GROWTH`: loky
+    replaces a worker whose memory grew by 300 MB since its first call, and
+    a worker that refined a path of large meshes keeps that much (Open3D's
+    allocator does not hand it back), so the next call waited for a fresh
+    worker to import everything again (and the run printed loky's warning).
     """
+    try:
+        from joblib.externals.loky import process_executor
+
+        process_executor._MAX_MEMORY_LEAK_SIZE = max(process_executor._MAX_MEMORY_LEAK_SIZE, WORKER_GROWTH)
+    except (ImportError, AttributeError):  # pragma: no cover - another joblib
+        pass
     direct = os.getppid() == parent
 
     def watch() -> None:

@@ -447,6 +447,7 @@ class Surface:
         self._tree: cKDTree | None = None
         self._vnormals: np.ndarray | None = None
         self._fnormals: np.ndarray | None = None
+        self._unormals: np.ndarray | None = None
         self._ring: tuple[np.ndarray, np.ndarray] | None = None
         self._groups: _Groups | None = None
         self._cubes: dict[float, _Cubes] = {}
@@ -491,6 +492,13 @@ class Surface:
             v, t = self.vertices, self.triangles
             self._fnormals = _cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
         return self._fnormals
+
+    @property
+    def unit_normals(self) -> np.ndarray:
+        """(T, 3) float64: the unit normal of every triangle (zero for a zero-area one; cached)."""
+        if self._unormals is None:
+            self._unormals = _unit(self.face_normals)
+        return self._unormals
 
     @property
     def longest_edges(self) -> np.ndarray:
@@ -576,7 +584,7 @@ class Surface:
         tri = self.triangles[prim]
         v = self.vertices
         cp = closest_on_triangles(points, v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]])
-        fn = _unit(self.face_normals[prim])
+        fn = self.unit_normals[prim]
         deg = ~fn.any(axis=1)
         if deg.any():
             vn = self.vertex_normals

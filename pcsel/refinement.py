@@ -100,19 +100,27 @@ def _window(f: int, l: int, areas, epsilon: float, window_deviation: WindowDevia
     With ``stop_early`` the first node above ``epsilon`` ends the test, and
     the deviation function may return bounds that decide it (a lower bound
     above ``epsilon``, an upper bound within it): :func:`_exact` replaces
-    those of a window that becomes a segment.
+    those of a window that becomes a segment. It then tests node ``l - 1``
+    first: the greedy grows a window by one node, and the node that was its
+    end is where it most often fails (on the surface measure a probe then
+    rejects the window before its motion is computed). The decision is the
+    same in any order; the deviations come back in path order (of a failed
+    window: those of the nodes tested).
     """
-    devs: list = []
+    devs: dict = {}
     ok = True
     bound = epsilon if stop_early else None
-    for o in range(f + 1, l):
+    order = range(f + 1, l)
+    if stop_early and l - f > 2:  # the newest node first: a window grown by one most often fails there
+        order = [l - 1, *range(f + 1, l - 1)]
+    for o in order:
         d = window_deviation(f, l, o, _parameter(f, l, o, areas), bound)
-        devs.append(d)
+        devs[o] = d
         if _value(d)[0] > epsilon:
             ok = False
             if stop_early:
                 break
-    return ok, devs
+    return ok, [devs[o] for o in range(f + 1, l) if o in devs]
 
 
 def _exact(f: int, l: int, devs: list, areas, epsilon: float, window_deviation: WindowDeviationFn) -> Segment:

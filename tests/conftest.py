@@ -50,6 +50,36 @@ def _no_repo_cache(tmp_path_factory):
         os.environ["PCSEL_CACHE"] = old
 
 
+# ----------------------------------------------------------------------------- the README's commands, in the background
+
+def _is_readme(item) -> bool:
+    return item.path.name == "test_readme.py"
+
+
+def pytest_collection_modifyitems(config, items):
+    """tests/test_readme.py last: its commands run in the background while the other tests run
+    (see :func:`_readme_in_background`), so by then most of them are done."""
+    items[:] = [it for it in items if not _is_readme(it)] + [it for it in items if _is_readme(it)]
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _readme_in_background(request, _no_repo_cache, tmp_path_factory):
+    """Start the README's commands (tests/test_readme.py) when the session starts, one at a time
+    next to the other tests: they are subprocesses in folders of their own, so they and the other
+    tests share nothing but the session's stage cache (content-keyed, safe for concurrent runs).
+    Their tests, run last, collect the outcomes."""
+    wanted = [it.callspec.params["cmd"] for it in request.session.items
+              if _is_readme(it) and hasattr(it, "callspec") and "cmd" in it.callspec.params]
+    if not wanted:
+        yield
+        return
+    from . import test_readme
+
+    test_readme.start(tmp_path_factory, wanted)
+    yield
+    test_readme.stop()
+
+
 # ----------------------------------------------------------------------------- CLI runs with the cache on
 
 #: selection.json fields that may differ between a cold and a warm run: none (checked: a warm run's

@@ -39,8 +39,17 @@ Python blocks
     latest folder with ``res/``; ``A``, ``B``: two point clouds, the dense clouds of ``sel``'s first
     and last representatives). A name no placeholder defines fails the test.
 
-Each command runs once (a module-scoped runner, lazily and in README order: a test runs the
-commands before it first); the per-command wall times are printed at the end of the module.
+When they run
+    Each command runs once. The commands start when the session starts (tests/conftest.py), one
+    at a time in the background of the other tests -- they are subprocesses in folders of their
+    own and share nothing with the other tests but the session's stage cache, which is content-keyed
+    and safe for concurrent runs -- and this module's tests, run last, collect the outcomes; from
+    then on two run at a time. Commands whose folders are independent run in any order (the
+    longest chains first); within a folder, and for a block that reads a result of an earlier one,
+    the order is the README's (:class:`ReadmeRun` says how), and every decision taken without
+    waiting for the commands before is checked against the rules above once they have run (a
+    command run in another folder than README order would give it fails its test). The
+    per-command wall and CPU times are printed at the end of the module.
 """
 
 from __future__ import annotations
@@ -49,11 +58,11 @@ import ast
 import builtins
 import os
 import re
-import resource
 import shlex
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -319,7 +328,56 @@ def _write_inputs(folder: Path) -> None:
         o3d.io.write_triangle_mesh(str(surfaces / f"sphere_{k}.ply"), mesh)
 
 
-# ----------------------------------------------------------------------------- running
+# ----------------------------------------------------------------------------- the plan: when a command may start
+
+#: output folder of a command run without --out
+DEFAULT_OUT = {"select": "pcsel-results", "demo": "pcsel-demo", "sweep": "pcsel-sweep", "figure": "figure.png"}
+#: options whose value is a path the command writes
+PATH_OPTIONS = ("--out", "--screenshot", "--cache")
+
+
+def _relative(arg: str) -> Path | None:
+    p = Path(arg)
+    return None if p.is_absolute() or not p.parts else p
+
+
+def _static_writes(cmd: Command) -> set | None:
+    """The relative paths a command may create or change in its working directory (None: anything).
+
+    Only the scheduler uses this, to know which folders a later command cannot depend on; every
+    decision taken on it is checked against the sequential rule afterwards (:meth:`ReadmeRun.check`).
+    """
+    if cmd.kind == "python":
+        return None
+    t = _tokens(cmd.text)
+    if len(t) < 2 or t[0] != "pcsel":
+        return None
+    sub, writes = t[1], set()
+    for i, a in enumerate(t):
+        name, eq, value = a.partition("=")
+        if not eq:
+            value = t[i + 1] if i + 1 < len(t) else ""
+        if name in PATH_OPTIONS and _relative(value) is not None:
+            writes.add(_relative(value))
+    if sub in DEFAULT_OUT and "--out" not in t and not any(a.startswith("--out=") for a in t):
+        writes.add(Path(DEFAULT_OUT[sub]))
+    if sub in ("report", "view", "figure", "export", "sweep"):  # they write into (or next to) their results
+        if len(t) > 2 and not t[2].startswith("-") and _relative(t[2]) is not None:
+            writes.add(_relative(t[2]))
+    elif sub not in ("select", "demo", "datasets", "cache") and not sub.startswith("-"):
+        return None  # a command this plan does not know
+    return writes
+
+
+def _weight(cmd: Command) -> float:
+    """Rough relative run time, for the order of independent commands (longest chains first)."""
+    if cmd.kind == "python":
+        return 1.0 if re.search(r"\b(select|sweep)\(", cmd.text) else 0.4
+    t = _tokens(cmd.text)
+    if len(t) > 1 and t[0] == "pcsel" and t[1] in ("select", "demo", "sweep"):
+        return 1.5 if "--no-cache" in t else 1.0
+    return 0.25
+
 
 @dataclass
 class Outcome:
@@ -328,109 +386,357 @@ class Outcome:
     returncode: int | None = None
     output: str = ""
     seconds: float = 0.0
-    cpu: float = 0.0            # user + system seconds of the processes it waited for
+    cpu: float = 0.0            # user + system seconds of the process (and the processes it waited for)
     skipped: str | None = None
+    how: str = ""               # how its working directory came about
+
+
+class _Popen(subprocess.Popen):
+    """Popen that keeps its own child's resource usage (wait4): commands run concurrently, so the
+    RUSAGE_CHILDREN totals of this process cannot be split between them."""
+
+    rusage = None
+
+    def _try_wait(self, wait_flags):
+        try:
+            pid, sts, ru = os.wait4(self.pid, wait_flags)
+        except ChildProcessError:
+            return self.pid, 0
+        if pid == self.pid:
+            self.rusage = ru
+        return pid, sts
 
 
 class ReadmeRun:
-    """Runs the README's commands once each, in README order, on demand."""
+    """Runs the README's commands, each once, in worker threads (``lanes`` at a time).
 
-    def __init__(self, root: Path, env: dict):
-        self.root, self.env = root, env
+    Each command runs in the working directory the sequential rules of the module docstring give
+    it, and starts when that directory and the files it reads are what they would be had every
+    command before it run in README order:
+
+    * the first command of a block that reads nothing it has to find (``pcsel demo``, a python
+      block defining its own names) starts a fresh folder at once;
+    * a later line of a block runs after the line before it, in its folder -- or, when its ``--out``
+      is already there, in a fresh folder (an alternative); where a line above it in the same
+      folder writes that ``--out`` (``--out res/`` after ``--out res/``) it starts at once;
+    * a block whose first command reads a result (``pcsel report res/``, a python block using
+      ``sel``) waits for the latest earlier folder that may hold it, and for the commands writing
+      into that folder, to finish; folders whose commands cannot write it are not waited for.
+
+    The decisions taken without waiting are checked once the commands before are done
+    (:meth:`check`): each must be the one the sequential rules give, else the command's test fails.
+    Independent folders run concurrently; the stage cache ($PCSEL_CACHE) is shared as before (it
+    is content-keyed and safe for concurrent runs; results are identical with and without it).
+    """
+
+    def __init__(self, root: Path, env: dict, commands: list[Command], lanes: int = 1):
+        self.root, self.env, self.commands = root, env, list(commands)
         self.inputs = root / "inputs"
         _write_inputs(self.inputs)
         (root / "scripts").mkdir()
+        self.lock = threading.Condition()
+        self.lanes = lanes
         self.outcomes: dict[int, Outcome] = {}
-        self.block_cwd: dict[int, Path] = {}
-        self.cwds: list[Path] = []
-        self.next = 0
+        self.running: dict[int, _Popen | None] = {}
+        self.cwd_of: dict[int, Path] = {}
+        self.how: dict[int, tuple] = {}      # ("fresh",) | ("copy", creator) | ("same", prev) | ("alternative", prev)
+        self.stopped = False
+        self.t0, self.t1 = time.perf_counter(), None
+        self._plan()
+        with self.lock:
+            for i in self.skip:
+                self.outcomes[i] = Outcome(self.commands[i], skipped=self.skip[i])
+            self._dispatch()
 
-    def outcome(self, cmd: Command) -> Outcome:
-        key = COMMANDS.index(cmd)
-        while key not in self.outcomes:
-            self.outcomes[self.next] = self._run(COMMANDS[self.next])
-            self.next += 1
-        return self.outcomes[key]
-
-    # -- working directories
-    def _fresh(self, cmd: Command) -> Path:
-        cwd = self.root / f"L{cmd.lineno}"
-        shutil.copytree(self.inputs, cwd, symlinks=True)
-        self.cwds.append(cwd)
-        return cwd
-
-    def _copy_of(self, src: Path, cmd: Command) -> Path:
-        cwd = self.root / f"L{cmd.lineno}"
-        shutil.copytree(src, cwd, symlinks=True)
-        self.cwds.append(cwd)
-        return cwd
-
-    def _cwd(self, cmd: Command) -> Path:
-        cwd = self.block_cwd.get(cmd.block)
-        if cwd is None:
-            produced = [r for r in cmd.reads if not (self.inputs / r).exists()]
-            holders = [c for c in self.cwds if produced and all((c / r).exists() for r in produced)]
-            cwd = self._copy_of(holders[-1], cmd) if holders else self._fresh(cmd)
-        elif cmd.kind == "shell":
-            out = _out_arg(cmd.text)
-            if out and (cwd / out).exists() and "--overwrite" not in _tokens(cmd.text):
-                cwd = self._fresh(cmd)  # an alternative to an earlier line of the block
-        self.block_cwd[cmd.block] = cwd
-        return cwd
-
-    def _run(self, cmd: Command) -> Outcome:
+    # -- the static plan
+    def _skip_reason(self, cmd: Command) -> str | None:
         if cmd.marker:
-            return Outcome(cmd, skipped=f"README.md line {cmd.lineno} is marked: not run in CI: {cmd.marker}")
+            return f"README.md line {cmd.lineno} is marked: not run in CI: {cmd.marker}"
         if cmd.needs_skull and not SKULL.is_file():
-            return Outcome(cmd, skipped=f"needs {SKULL} (the shared data), not present here")
+            return f"needs {SKULL} (the shared data), not present here"
+        return None
+
+    def _plan(self) -> None:
+        cmds = self.commands
+        present = {Path(p.name) for p in self.inputs.iterdir()}
+        self.skip = {i: r for i, c in enumerate(cmds) if (r := self._skip_reason(c))}
+        self.prev: dict[int, int] = {}           # previous command (not skipped) of the block
+        self.first: set[int] = set()             # first command (not skipped) of its block
+        self.produced: dict[int, list] = {}      # first commands: results they read from an earlier folder
+        self.predicted: set[int] = set()         # alternatives started at once (checked later)
+        self.block_of: dict[int, list] = {}      # command -> commands (not skipped) of its block
+        last, contents, blocks = {}, {}, {}
+        for i, c in enumerate(cmds):
+            if i in self.skip:
+                continue
+            self.block_of[i] = blocks.setdefault(c.block, [])
+            self.block_of[i].append(i)
+            writes = _static_writes(c)
+            if c.block not in last:
+                self.first.add(i)
+                self.produced[i] = [r for r in c.reads if not (self.inputs / r).exists()]
+                contents[c.block] = None if self.produced[i] or writes is None else present | writes
+            else:
+                self.prev[i] = last[c.block]
+                out, known = _out_arg(c.text), contents[c.block]
+                if (c.kind == "shell" and out and "--overwrite" not in _tokens(c.text) and known is not None
+                        and _relative(out) in known):
+                    self.predicted.add(i)
+                    known = present
+                contents[c.block] = None if known is None or writes is None else known | writes
+            last[c.block] = i
+        # the commands that may start a folder of their own, and what such a folder may hold (None: anything)
+        self.creators = sorted(self.first | {i for i in self.prev if self.commands[i].kind == "shell"
+                                             and _out_arg(self.commands[i].text)
+                                             and "--overwrite" not in _tokens(self.commands[i].text)})
+        self.may_hold: dict[int, set | None] = {}
+        for c in self.creators:
+            names = {p.parts[0] for p in present}
+            for j in self.block_of[c]:
+                if j < c:
+                    continue
+                w = _static_writes(self.commands[j])
+                if w is None or (j == c and self.produced.get(c)):
+                    names = None
+                    break
+                names |= {p.parts[0] for p in w}
+            self.may_hold[c] = names
+        # priorities: the longest chain of dependent commands first
+        deps: dict[int, set] = {i: set() for i in self.block_of}
+        for i in self.block_of:
+            if i in self.prev and i not in self.predicted:
+                deps[i].add(self.prev[i])
+            if self.produced.get(i):
+                for c in reversed([c for c in self.creators if c < i]):
+                    held = self.may_hold[c]
+                    if held is not None and not set(self.produced[i]) <= held:
+                        continue
+                    deps[i].update(j for j in self.block_of[c] if j >= c)
+                    if held is not None:
+                        break
+        self.tail = {}
+        for i in sorted(self.block_of, reverse=True):
+            after = [self.tail[j] for j in self.block_of if i in deps[j]]
+            self.tail[i] = _weight(self.commands[i]) + max(after, default=0.0)
+
+    # -- scheduling (under self.lock)
+    def _done(self, i: int) -> bool:
+        return i in self.outcomes
+
+    def _decision(self, i: int):
+        """How command ``i`` would get its working directory now, or None if it must wait."""
+        if i in self.predicted:
+            return ("alternative", self.prev[i])
+        if i in self.prev:
+            p = self.prev[i]
+            if not self._done(p):
+                return None
+            out = _out_arg(self.commands[i].text)
+            if out and (self.cwd_of[p] / out).exists() and "--overwrite" not in _tokens(self.commands[i].text):
+                return ("alternative", p)  # an alternative to an earlier line of the block
+            return ("same", p)
+        produced = self.produced[i]
+        if not produced:
+            return ("fresh",)
+        for c in reversed([c for c in self.creators if c < i]):
+            held = self.may_hold[c]
+            if held is not None and not set(produced) <= held:
+                continue  # its folder cannot hold what this block reads
+            if c not in self.how:
+                return None
+            if self.how[c][0] == "same":
+                continue  # it started no folder
+            if not all(self._done(j) for j in self.block_of[c] if j >= c):
+                return None
+            if all((self.cwd_of[c] / r).exists() for r in produced):
+                return ("copy", c)
+        return ("fresh",)
+
+    def _dispatch(self) -> None:
+        if self.stopped:
+            return
+        waiting = [i for i in self.block_of if i not in self.how and i not in self.outcomes]
+        if not waiting:
+            return
+        ready = []
+        for i in waiting:
+            d = self._decision(i)
+            if d is not None:
+                ready.append((-self.tail[i], i, d))
+        ready.sort()
+        for _, i, d in ready[: max(0, self.lanes - len(self.running))]:
+            self.how[i] = d
+            self.cwd_of[i] = self.cwd_of[d[1]] if d[0] == "same" else self.root / f"L{self.commands[i].lineno}"
+            self.running[i] = None
+            threading.Thread(target=self._work, args=(i, d), name=f"readme-L{self.commands[i].lineno}",
+                             daemon=True).start()
+        if not self.running and not ready:  # nothing runs, nothing can start: a bug of this plan
+            for i in waiting:
+                self.outcomes[i] = Outcome(self.commands[i], returncode=-1,
+                                           output="tests/test_readme.py: no order found to run this command in")
+            self.lock.notify_all()
+
+    def set_lanes(self, lanes: int) -> None:
+        with self.lock:
+            self.lanes = lanes
+            self._dispatch()
+
+    def stop(self) -> None:
+        """No new commands; kill the running ones (the session ends before their tests ran)."""
+        with self.lock:
+            self.stopped = True
+            procs = [p for p in self.running.values() if p is not None]
+        for p in procs:
+            try:
+                p.kill()
+            except OSError:
+                pass
+
+    # -- running
+    def _work(self, i: int, how: tuple) -> None:
+        cmd, cwd = self.commands[i], self.cwd_of[i]
+        t0 = time.perf_counter()
+        try:
+            if how[0] == "copy":
+                shutil.copytree(self.cwd_of[how[1]], cwd, symlinks=True)
+            elif how[0] != "same":
+                shutil.copytree(self.inputs, cwd, symlinks=True)
+            o = self._run(i, cmd, cwd)
+        except BaseException as exc:  # noqa: BLE001 - reported by the command's test
+            import traceback
+
+            o = Outcome(cmd, cwd, -1, f"tests/test_readme.py could not run it: {exc!r}\n{traceback.format_exc()}",
+                        time.perf_counter() - t0)
+        o.how = {"fresh": "a fresh folder", "same": "the folder of the line above",
+                 "alternative": "a fresh folder (an alternative to the line above)",
+                 "copy": f"a copy of {self.cwd_of.get(how[-1], '')}"}[how[0]]
+        with self.lock:
+            self.outcomes[i] = o
+            del self.running[i]
+            if len(self.outcomes) == len(self.commands):
+                self.t1 = time.perf_counter()
+            self._dispatch()
+            self.lock.notify_all()
+
+    def _run(self, i: int, cmd: Command, cwd: Path) -> Outcome:
         if cmd.kind == "python":
             try:
                 script, _, _ = python_script(cmd.text)
             except (NameError, SyntaxError) as exc:
-                return Outcome(cmd, returncode=-1, output=f"{type(exc).__name__}: {exc}")
+                return Outcome(cmd, cwd, -1, f"{type(exc).__name__}: {exc}")
             path = self.root / "scripts" / f"L{cmd.lineno}.py"
             path.write_text(script)
             argv = [sys.executable, str(path)]
         else:
             argv = ["bash", "-c", cmd.text]
-        cwd = self._cwd(cmd)
-        t0, r0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        with self.lock:
+            if self.stopped:
+                return Outcome(cmd, cwd, -1, "not run: the session ended first")
+            proc = self.running[i] = _Popen(argv, cwd=cwd, env=self.env, stdin=subprocess.DEVNULL,
+                                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
-            r = subprocess.run(argv, cwd=cwd, env=self.env, stdin=subprocess.DEVNULL, capture_output=True,
-                               text=True, timeout=TIMEOUT)
-            code, output = r.returncode, r.stdout + r.stderr
-        except subprocess.TimeoutExpired as exc:
-            code, output = -9, f"timed out after {TIMEOUT} s\n{exc.stdout or ''}{exc.stderr or ''}"
-        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-        cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+            stdout, stderr = proc.communicate(timeout=TIMEOUT)
+            code, output = proc.returncode, stdout + stderr
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            stdout, stderr = proc.communicate()
+            code, output = -9, f"timed out after {TIMEOUT} s\n{stdout or ''}{stderr or ''}"
+        ru = proc.rusage
+        cpu = (ru.ru_utime + ru.ru_stime) if ru is not None else float("nan")
         return Outcome(cmd, cwd, code, output, time.perf_counter() - t0, cpu)
+
+    # -- results
+    def _wait(self, indices) -> None:
+        with self.lock:
+            while not all(self._done(i) for i in indices):
+                self.lock.wait(timeout=5)
+
+    def outcome(self, cmd: Command) -> Outcome:
+        i = self.commands.index(cmd)
+        self._wait([i])
+        return self.outcomes[i]
+
+    def check(self, cmd: Command) -> str | None:
+        """A decision taken without waiting, checked against the sequential rules once every command
+        before has run: None when it is theirs, else what went wrong."""
+        i = self.commands.index(cmd)
+        how = self.how.get(i)
+        if how is None or how[0] == "same" or (how[0] == "fresh" and not self.produced.get(i)):
+            return None  # skipped, decided on the finished line above, or a block reading nothing
+        self._wait(range(i))
+        if how[0] == "alternative":
+            p, out = how[1], _out_arg(cmd.text)
+            if (self.cwd_of[p] / out).exists():
+                return None
+            return (f"it was run in a fresh folder as an alternative to line {self.commands[p].lineno}, but that "
+                    f"line's folder {self.cwd_of[p]} has no {out}: run in order, it would have run there")
+        produced = self.produced.get(i) or []
+        holders = [c for c in self.creators if c < i and self.how.get(c, ("same",))[0] != "same"
+                   and produced and all((self.cwd_of[c] / r).exists() for r in produced)]
+        want = holders[-1] if holders else None
+        got = how[1] if how[0] == "copy" else None
+        if want == got:
+            return None
+        name = lambda c: "a fresh folder" if c is None else f"a copy of {self.cwd_of[c]}"  # noqa: E731
+        return f"it was run in {name(got)}; run in order, it would have run in {name(want)}"
+
+    def summary(self) -> list[str]:
+        ran = sorted((o for o in self.outcomes.values() if o.returncode is not None), key=lambda o: -o.seconds)
+        if not ran:
+            return []
+        span = (self.t1 or time.perf_counter()) - self.t0
+        lines = [f"README commands: {len(ran)} run, {sum(o.seconds for o in ran):.1f} s wall and "
+                 f"{sum(o.cpu for o in ran):.1f} s CPU in all, done {span:.1f} s after they started (in the "
+                 f"background of the other tests, up to {self.lanes} at a time; load average "
+                 f"{os.getloadavg()[0]:.1f}); slowest:"]
+        lines += [f"  {o.seconds:6.1f} s wall {o.cpu:6.1f} s CPU  exit {o.returncode}  {o.command.id}"
+                  for o in ran[:12]]
+        return lines
+
+
+#: commands run at a time once the README's tests are reached (before: one, next to the other tests)
+LANES = max(1, min(2, os.cpu_count() or 1))
+_RUN: ReadmeRun | None = None
+
+
+def start(tmp_path_factory, wanted=None) -> ReadmeRun:
+    """Start running the README's commands (up to the last of ``wanted``), one at a time, in the
+    background; tests/conftest.py calls this when the session starts, so they run while the other
+    tests do (this module's tests run last)."""
+    global _RUN
+    if _RUN is None:
+        cache = os.environ["PCSEL_CACHE"]
+        assert Path(cache).resolve() != (ROOT / "cache").resolve()
+        env = dict(os.environ)
+        env["PATH"] = os.pathsep.join([str(VENV_BIN), env.get("PATH", "")])
+        env["PCSEL_CACHE"] = cache
+        env.pop("DISPLAY", None)  # CI has none: `view --screenshot` must work without one
+        env["_TYPER_STANDARD_TRACEBACK"] = "1"  # a crash prints a plain traceback, not a boxed one
+        assert (VENV_BIN / "pcsel").is_file(), f"no pcsel console script in {VENV_BIN}"
+        last = max((COMMANDS.index(c) for c in (wanted or COMMANDS)), default=-1)
+        _RUN = ReadmeRun(tmp_path_factory.mktemp("readme"), env, COMMANDS[: last + 1], lanes=1)
+    return _RUN
+
+
+def stop() -> None:
+    if _RUN is not None:
+        _RUN.stop()
 
 
 @pytest.fixture(scope="module")
 def readme(tmp_path_factory, request, _no_repo_cache):
-    cache = os.environ["PCSEL_CACHE"]
-    assert Path(cache).resolve() != (ROOT / "cache").resolve()
-    env = dict(os.environ)
-    env["PATH"] = os.pathsep.join([str(VENV_BIN), env.get("PATH", "")])
-    env["PCSEL_CACHE"] = cache
-    env.pop("DISPLAY", None)  # CI has none: `view --screenshot` must work without one
-    env["_TYPER_STANDARD_TRACEBACK"] = "1"  # a crash prints a plain traceback, not a boxed one
-    assert (VENV_BIN / "pcsel").is_file(), f"no pcsel console script in {VENV_BIN}"
-    run = ReadmeRun(tmp_path_factory.mktemp("readme"), env)
+    run = start(tmp_path_factory)
+    run.set_lanes(LANES)  # the other tests are done: run the rest two at a time
     yield run
-    ran = sorted((o for o in run.outcomes.values() if o.returncode is not None), key=lambda o: -o.seconds)
-    if ran:
-        lines = [f"README commands: {len(ran)} run, {sum(o.seconds for o in ran):.1f} s wall, "
-                 f"{sum(o.cpu for o in ran):.1f} s CPU in all (load average {os.getloadavg()[0]:.1f}); slowest:"]
-        lines += [f"  {o.seconds:6.1f} s wall {o.cpu:6.1f} s CPU  exit {o.returncode}  {o.command.id}"
-                  for o in ran[:12]]
-        report = request.config.pluginmanager.get_plugin("terminalreporter")
-        capture = request.config.pluginmanager.get_plugin("capturemanager")
-        if report is not None and capture is not None:
-            with capture.global_and_fixture_disabled():
-                report.write_line("")
-                for ln in lines:
-                    report.write_line(ln)
+    lines = run.summary()
+    report = request.config.pluginmanager.get_plugin("terminalreporter")
+    capture = request.config.pluginmanager.get_plugin("capturemanager")
+    if lines and report is not None and capture is not None:
+        with capture.global_and_fixture_disabled():
+            report.write_line("")
+            for ln in lines:
+                report.write_line(ln)
 
 
 # ----------------------------------------------------------------------------- tests
@@ -455,9 +761,11 @@ def test_readme_command(readme, cmd):
     o = readme.outcome(cmd)
     if o.skipped:
         pytest.skip(o.skipped)
+    wrong = readme.check(cmd)
+    assert wrong is None, f"README.md line {cmd.lineno} ran out of order (a bug of tests/test_readme.py): {wrong}"
     shown = cmd.text
     if cmd.kind == "python" and o.returncode != -1:
         shown = python_script(cmd.text)[0]  # as run: with its placeholders
     code = o.returncode
-    assert code == 0, (f"README.md line {cmd.lineno} exited {code} in {o.cwd} ({o.seconds:.1f} s):\n"
+    assert code == 0, (f"README.md line {cmd.lineno} exited {code} in {o.cwd} ({o.how}; {o.seconds:.1f} s):\n"
                        f"{shown}\n--- output (last 4000 characters):\n{o.output[-4000:]}")

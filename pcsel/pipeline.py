@@ -389,7 +389,7 @@ def _select(ex: Executor, sl: SampledLevels, opts: Options) -> Selection:
     # 4. refinement: one task per path, or per chunk of a path's greedy walk (refinement.join_chunks)
     surface = rf.deviation == "surface"
     radius = deviation_radius(sl.resolution) if surface else None
-    tasks = []  # (path index, base arguments, base key parts or None)
+    tasks = []  # per path: (its task arguments but the chunk, its key parts or None)
     for path in paths:
         clouds = [sl.dense[node] for node in path]
         areas = [_area_of(level_list, node) for node in path]

@@ -49,37 +49,7 @@ auto = auto_levels(blob, epsilon=2)
 t_auto = time.perf_counter() - t0
 values, counts, why = auto.values, [len(b[0]) for b in auto.built], auto.why
 
-SPEC = (((-0.2, -0.15, 0.0), 1.0, 0.14), ((0.22, -0.12, 0.05), 0.75, 0.12), ((0.0, 0.25, -0.05), 0.5, 0.10))
-gauss = [(np.array(c) * n_blob, a, w * n_blob) for c, a, w in SPEC]
-
-
-def field(x):
-    return sum(a * np.exp(-((x - c) ** 2).sum(-1) / (2 * s * s)) for c, a, s in gauss)
-
-
-def saddle(i, j):
-    seg = gauss[i][0] + (gauss[j][0] - gauss[i][0]) * np.linspace(0, 1, 2001)[:, None]
-    x = seg[np.argmin(field(seg))].copy()
-    for _ in range(60):
-        g, H = np.zeros(3), np.zeros((3, 3))
-        for c, a, s in gauss:
-            d = x - c
-            e = a * np.exp(-d @ d / (2 * s * s))
-            g -= e * d / s ** 2
-            H += e * (np.outer(d, d) / s ** 4 - np.eye(3) / s ** 2)
-        x = x - np.linalg.solve(H, g)
-    eig = np.linalg.eigvalsh(H)
-    return float(field(x)) if np.abs(g).max() < 1e-12 and eig[0] < 0 < eig[-1] and field(x) > 1e-6 else None
-
-
-pairs = sorted(((s, i, j) for i in range(3) for j in range(i + 1, 3) if (s := saddle(i, j)) is not None),
-               reverse=True)
-group, merges = [0, 1, 2], []
-for s, i, j in pairs:  # the maximum spanning tree of the peaks: where components really merge
-    if group[i] != group[j]:
-        old = group[j]
-        group = [group[i] if g == old else g for g in group]
-        merges.append(s)
+merges = datasets.gauss_blob_merges(n_blob)  # the saddles of the peaks' maximum spanning tree
 brackets = [(a, b) for a, b, ca, cb in zip(values, values[1:], counts, counts[1:]) if ca != cb]
 for s in merges:  # at 64^3 inside its bracket; coarser grids move the trilinear field's saddle a little
     a, b = min(brackets, key=lambda ab: max(ab[0] - s, s - ab[1], 0.0))

@@ -25,7 +25,7 @@ import numpy as np
 from .errors import InputError, ParameterError, check_int
 from .isosurface import Volume
 
-__all__ = ["distorted_sphere", "gauss_blob", "bucky_ball", "rayleigh_taylor", "five_jets", "skull",
+__all__ = ["distorted_sphere", "gauss_blob", "gauss_blob_merges", "GAUSS_BLOB", "bucky_ball", "rayleigh_taylor", "five_jets", "skull",
            "c60_vertices", "load", "names", "defaults", "DATASETS", "DEFAULTS", "SKULL_PATH"]
 
 #: The founders' real inputs: ``$PCSEL_SHARED_DATA``, else ``../shared/data`` beside the checkout
@@ -120,23 +120,78 @@ def distorted_sphere_kink(n: int = 64) -> float:
 
 # ----------------------------------------------------------------------------- gauss blob
 
+#: The Gauss blob's Gaussians, in units of the box (centred at 0): centre, amplitude, width.
+GAUSS_BLOB = (((-0.2, -0.15, 0.0), 1.0, 0.14),
+              ((0.22, -0.12, 0.05), 0.75, 0.12),
+              ((0.0, 0.25, -0.05), 0.5, 0.10))
+
+
 def gauss_blob(n: int = 64) -> Volume:
     """Three Gaussians of different strength summed (Fig. 2b, 4a).
 
     Amplitudes 1.0, 0.75 and 0.5, widths 0.14, 0.12 and 0.10 of the box, at
-    three corners of a triangle: sweeping the isovalue down, the blobs appear
-    one by one (strongest first), all three are apart for a while, then they
-    merge into one surface (1 -> 2 -> 3 -> 2 -> 1 components going up).
+    three corners of a triangle (:data:`GAUSS_BLOB`): sweeping the isovalue
+    down, the blobs appear one by one (strongest first), all three are apart
+    for a while, then they merge into one surface (1 -> 2 -> 3 -> 2 -> 1
+    components going up).
     """
     n = check_int("n", n, "gauss_blob", minimum=8)
     x, y, z = _grid(n)
     f = np.zeros_like(x)
-    for (cx, cy, cz), amp, width in (((-0.2, -0.15, 0.0), 1.0, 0.14),
-                                     ((0.22, -0.12, 0.05), 0.75, 0.12),
-                                     ((0.0, 0.25, -0.05), 0.5, 0.10)):
+    for (cx, cy, cz), amp, width in GAUSS_BLOB:
         d2 = (x - cx * n) ** 2 + (y - cy * n) ** 2 + (z - cz * n) ** 2
         f += amp * np.exp(-d2 / (2.0 * (width * n) ** 2))
     return _frozen(f, "gauss-blob")
+
+
+def _gaussians(n: int) -> list:
+    """:data:`GAUSS_BLOB` in grid coordinates of :func:`gauss_blob` ``(n)``: centres, amplitudes, widths."""
+    return [(np.array(c) * n, a, w * n) for c, a, w in GAUSS_BLOB]
+
+
+def _blob_field(x: np.ndarray, gs) -> np.ndarray:
+    return sum(a * np.exp(-((x - c) ** 2).sum(-1) / (2 * s * s)) for c, a, s in gs)
+
+
+def _blob_saddle(i: int, j: int, gs) -> float | None:
+    """The field's value at the saddle between Gaussians i and j: the lowest point of the segment
+    between their centres, then Newton on the analytic gradient (the field's critical point there).
+    None when there is none."""
+    t = np.linspace(0.0, 1.0, 2001)[:, None]
+    seg = gs[i][0] + (gs[j][0] - gs[i][0]) * t
+    x = seg[np.argmin(_blob_field(seg, gs))].copy()
+    for _ in range(60):
+        g, H = np.zeros(3), np.zeros((3, 3))
+        for c, a, s in gs:
+            d = x - c
+            e = a * np.exp(-d @ d / (2 * s * s))
+            g -= e * d / s ** 2
+            H += e * (np.outer(d, d) / s ** 4 - np.eye(3) / s ** 2)
+        x = x - np.linalg.solve(H, g)
+    eig = np.linalg.eigvalsh(H)
+    if np.abs(g).max() > 1e-12 or not (eig[0] < 0 < eig[-1]) or _blob_field(x, gs) < 1e-6:
+        return None
+    return float(_blob_field(x, gs))
+
+
+def gauss_blob_merges(n: int = 64) -> list[float]:
+    """Isovalues where :func:`gauss_blob` ``(n)``'s components merge, ascending, from its formula.
+
+    The saddles of the maximum spanning tree of the three peaks (two merges:
+    a component joins the others at the highest saddle that connects it).
+    The truth ``levels="auto"`` is tested against; the sampled (trilinear)
+    field of a coarse grid moves its saddles a little.
+    """
+    gs = _gaussians(check_int("n", n, "gauss_blob_merges", minimum=8))
+    pairs = sorted(((s, i, j) for i in range(3) for j in range(i + 1, 3)
+                    if (s := _blob_saddle(i, j, gs)) is not None), reverse=True)
+    group, out = list(range(3)), []
+    for s, i, j in pairs:
+        if group[i] != group[j]:
+            old = group[j]
+            group = [group[i] if g == old else g for g in group]
+            out.append(s)
+    return sorted(out)
 
 
 # ----------------------------------------------------------------------------- bucky ball

@@ -18,53 +18,8 @@ from pcsel.selection import Selection
 
 # ----------------------------------------------------------------------------- the Gauss blob's merges
 
-def _gaussians(n: int):
-    """The blob's Gaussians in grid coordinates (pcsel.datasets.gauss_blob): centres, amplitudes, widths."""
-    spec = (((-0.2, -0.15, 0.0), 1.0, 0.14), ((0.22, -0.12, 0.05), 0.75, 0.12), ((0.0, 0.25, -0.05), 0.5, 0.10))
-    return [(np.array(c) * n, a, w * n) for c, a, w in spec]
-
-
-def _field(x, gs):
-    return sum(a * np.exp(-((x - c) ** 2).sum(-1) / (2 * s * s)) for c, a, s in gs)
-
-
-def _saddle(i: int, j: int, gs):
-    """The saddle between Gaussians i and j: the lowest point of the segment between their centres,
-    then Newton on the analytic gradient (the field's critical point there). None when there is none."""
-    t = np.linspace(0.0, 1.0, 2001)[:, None]
-    seg = gs[i][0] + (gs[j][0] - gs[i][0]) * t
-    x = seg[np.argmin(_field(seg, gs))].copy()
-    for _ in range(60):
-        g, H = np.zeros(3), np.zeros((3, 3))
-        for c, a, s in gs:
-            d = x - c
-            e = a * np.exp(-d @ d / (2 * s * s))
-            g -= e * d / s ** 2
-            H += e * (np.outer(d, d) / s ** 4 - np.eye(3) / s ** 2)
-        x = x - np.linalg.solve(H, g)
-    eig = np.linalg.eigvalsh(H)
-    if np.abs(g).max() > 1e-12 or not (eig[0] < 0 < eig[-1]) or _field(x, gs) < 1e-6:
-        return None
-    return float(_field(x, gs))
-
-
-def merge_values(n: int = 64) -> list[float]:
-    """Where the blob's components merge: the saddles of the maximum spanning tree of the three peaks
-    (two merges; a component joins the others at the highest saddle that connects it)."""
-    gs = _gaussians(n)
-    pairs = sorted(((s, i, j) for i in range(3) for j in range(i + 1, 3)
-                    if (s := _saddle(i, j, gs)) is not None), reverse=True)
-    group, out = list(range(3)), []
-    for s, i, j in pairs:
-        if group[i] != group[j]:
-            old = group[j]
-            group = [group[i] if g == old else g for g in group]
-            out.append(s)
-    return sorted(out)
-
-
 def test_derived_merge_values():
-    m = merge_values()
+    m = datasets.gauss_blob_merges()
     assert len(m) == 2
     assert m == pytest.approx([0.2593, 0.4615], abs=2e-4)
 
@@ -78,7 +33,7 @@ def test_gauss_blob_auto_brackets_every_merge_within_the_event_tolerance():
     tol = 0.005 * (grid[-1] - grid[0] + 2 * step)
     events = [(a, b) for a, b, ca, cb in zip(vals, vals[1:], counts, counts[1:]) if ca != cb]
     assert all(b - a <= tol for a, b in events)  # every count change bracketed
-    for s in merge_values():
+    for s in datasets.gauss_blob_merges():
         # (the grid's trilinear field has its saddles within ~1e-3 of the analytic ones: inside at 64^3)
         assert any(a <= s <= b for a, b in events), (s, events)
     assert auto.open == 0  # converged within the budget

@@ -32,14 +32,23 @@ def test_example_runs_quick(script, tmp_path, monkeypatch, capsys):
     assert "written to" in capsys.readouterr().out
 
 
-def test_deviation_window_figure_runs_quick(tmp_path, monkeypatch, capsys):
-    """The README's picture of the surface deviation (examples/deviation_window.py)."""
-    script = EXAMPLES / "deviation_window.py"
+#: The README's pictures: script, the figure it writes under --out, what it prints.
+FIGURES = [
+    ("deviation_window", "deviation-window.png", ("surface deviation", "written to")),   # the surface deviation
+    ("optimal_refinement", "optimal-refinement.png", ("greedy  :", "exact   :", "written to")),  # refinement="optimal"
+    ("auto_levels", "auto-levels.png", ("auto from 8", "(within", "written to")),          # levels="auto"
+]
+
+
+@pytest.mark.parametrize("name, figure, printed", FIGURES, ids=[f[0] for f in FIGURES])
+def test_readme_figure_runs_quick(name, figure, printed, tmp_path, monkeypatch, capsys):
+    """A README picture's script (examples/<name>.py) writes its figure and says what it shows."""
+    script = EXAMPLES / f"{name}.py"
     monkeypatch.setattr(sys, "argv", [str(script), "--quick", "--out", str(tmp_path)])
     runpy.run_path(str(script), run_name="__main__")
-    assert (tmp_path / "deviation-window.png").stat().st_size > 10_000
+    assert (tmp_path / figure).stat().st_size > 10_000
     out = capsys.readouterr().out
-    assert "surface deviation" in out and "written to" in out
+    assert all(p in out for p in printed), [p for p in printed if p not in out]
 
 
 def test_torus_genus_change_runs(monkeypatch, capsys):
@@ -53,23 +62,3 @@ def test_torus_genus_change_runs(monkeypatch, capsys):
     assert "analytic (Parametric / Implicit): representatives at levels [0," in out
     assert "marching cubes of the volume:     representatives at levels [0," in out
     assert out.count("Parametric  1.0000 |") == 7  # quadrature areas of the tori: exact
-
-
-def test_optimal_refinement_figure_runs_quick(tmp_path, monkeypatch, capsys):
-    """The README's picture of refinement="optimal" (examples/optimal_refinement.py)."""
-    script = EXAMPLES / "optimal_refinement.py"
-    monkeypatch.setattr(sys, "argv", [str(script), "--quick", "--out", str(tmp_path)])
-    runpy.run_path(str(script), run_name="__main__")
-    assert (tmp_path / "optimal-refinement.png").stat().st_size > 10_000
-    out = capsys.readouterr().out
-    assert "greedy  :" in out and "exact   :" in out and "written to" in out
-
-
-def test_auto_levels_figure_runs_quick(tmp_path, monkeypatch, capsys):
-    """The README's picture of levels="auto" (examples/auto_levels.py)."""
-    script = EXAMPLES / "auto_levels.py"
-    monkeypatch.setattr(sys, "argv", [str(script), "--quick", "--out", str(tmp_path)])
-    runpy.run_path(str(script), run_name="__main__")
-    assert (tmp_path / "auto-levels.png").stat().st_size > 10_000
-    out = capsys.readouterr().out
-    assert "auto from 8" in out and "(within" in out and "written to" in out

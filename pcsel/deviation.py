@@ -164,6 +164,8 @@ WORKERS = 1
 #: Query points resolved exactly per batch in the ``o -> interpolate`` direction (doubling up to it).
 _FIRST_BATCH = 16
 _BATCH = 512
+#: A query touching fewer than 1/_PART of a node's triangles (vertices) gets their normals alone.
+_PART = 8
 
 
 def default_radius(h: float) -> float:
@@ -452,6 +454,7 @@ class Surface:
         self._groups: _Groups | None = None
         self._cubes: dict[float, _Cubes] = {}
         self._longest: np.ndarray | None = None
+        self._edge_length: float | None = None
 
     def cubes(self, bound: float) -> "_Cubes":
         """:class:`_Cubes` of the vertices at ``bound`` (cached per bound)."""
@@ -500,6 +503,20 @@ class Surface:
             self._unormals = _unit(self.face_normals)
         return self._unormals
 
+    def unit_normals_of(self, tri: np.ndarray) -> np.ndarray:
+        """``unit_normals[tri]``, computed for those triangles only while the table is not needed whole.
+
+        The same row-wise arithmetic either way, so the values are identical:
+        a node that only ever answers a few queries (a window its probes
+        reject) never computes the normals of all its triangles.
+        """
+        if self._unormals is None and tri.shape[0] * _PART < self.triangles.shape[0]:
+            if self._fnormals is not None:
+                return _unit(self._fnormals[tri])
+            v, t = self.vertices, self.triangles[tri]
+            return _unit(_cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]]))
+        return self.unit_normals[tri]
+
     @property
     def longest_edges(self) -> np.ndarray:
         """(T,) float64: the longest edge of every triangle (cached)."""
@@ -520,6 +537,29 @@ class Surface:
                 self._vnormals = _unit(np.stack(
                     [np.bincount(t, weights=np.repeat(fn[:, k], 3), minlength=nv) for k in range(3)], axis=1))
         return self._vnormals
+
+    def vertex_normals_of(self, idx: np.ndarray) -> np.ndarray:
+        """``vertex_normals[idx]``, computed for those vertices only while the table is not needed whole.
+
+        Identical values: each vertex sums the normals of its triangles in the
+        same order (``np.bincount`` adds in input order; only the entries of
+        other vertices are left out).
+        """
+        if self._vnormals is None and not self.is_cloud and idx.shape[0] * _PART < self.vertices.shape[0]:
+            nv = self.vertices.shape[0]
+            want = np.zeros(nv, bool)
+            want[idx] = True
+            flat = self.triangles.ravel()
+            sel = np.flatnonzero(want[flat])
+            tri = sel // 3
+            if self._fnormals is not None:
+                fn = self._fnormals[tri]
+            else:
+                v, t = self.vertices, self.triangles[tri]
+                fn = _cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
+            at = flat[sel]
+            return _unit(np.stack([np.bincount(at, weights=fn[:, k], minlength=nv)[idx] for k in range(3)], axis=1))
+        return self.vertex_normals[idx]
 
     @property
     def rings(self) -> tuple[np.ndarray, np.ndarray]:
@@ -546,7 +586,12 @@ class Surface:
         return self._groups
 
     def _edge(self) -> float:
-        """Median edge length (clouds: median nearest-neighbour distance); positive."""
+        """Median edge length (clouds: median nearest-neighbour distance); positive (cached)."""
+        if self._edge_length is None:
+            self._edge_length = self._median_edge()
+        return self._edge_length
+
+    def _median_edge(self) -> float:
         v = self.vertices
         if self.is_cloud:
             if v.shape[0] < 2:
@@ -584,11 +629,12 @@ class Surface:
         tri = self.triangles[prim]
         v = self.vertices
         cp = closest_on_triangles(points, v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]])
-        fn = self.unit_normals[prim]
+        fn = self.unit_normals_of(prim)
         deg = ~fn.any(axis=1)
         if deg.any():
-            vn = self.vertex_normals
-            fn[deg] = _unit(vn[tri[deg, 0]] + vn[tri[deg, 1]] + vn[tri[deg, 2]])
+            td = tri[deg]
+            vn = self.vertex_normals_of(td.ravel()).reshape(-1, 3, 3)
+            fn[deg] = _unit(vn[:, 0] + vn[:, 1] + vn[:, 2])
         return cp, fn
 
     def distances(self, points: np.ndarray) -> np.ndarray:
@@ -1022,7 +1068,7 @@ def window_probe(clouds: CloudMotion, *, forward: bool = True, stride: int | Non
     src, dst, P = (clouds.sf, clouds.sl, clouds.A) if forward else (clouds.sl, clouds.sf, clouds.B)
     step, ok = clouds.forward() if forward else clouds.backward()
     idx = np.arange(0, src.vertices.shape[0], stride)
-    v, vn = src.vertices[idx], src.vertex_normals[idx]
+    v, vn = src.vertices[idx], src.vertex_normals_of(idx)
     disp = _vertex_displacements(P, step, ok, v)  # a few vertices: their own query, not the node's whole table
     target, n, bad, _ = _snap_points(v, vn, disp, dst, clouds.sign)
     keep = ~bad

@@ -455,6 +455,7 @@ class Surface:
         self._cubes: dict[float, _Cubes] = {}
         self._longest: np.ndarray | None = None
         self._edge_length: float | None = None
+        self._corners: tuple | None = None
 
     def cubes(self, bound: float) -> "_Cubes":
         """:class:`_Cubes` of the vertices at ``bound`` (cached per bound)."""
@@ -521,8 +522,15 @@ class Surface:
     def longest_edges(self) -> np.ndarray:
         """(T,) float64: the longest edge of every triangle (cached)."""
         if self._longest is None:
-            self._longest = _longest_edges(self.vertices, self.triangles)
+            self._longest = _longest_edges(self.vertices, self.triangles, self.corners)
         return self._longest
+
+    @property
+    def corners(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The triangles' three corner columns, each contiguous (cached)."""
+        if self._corners is None:
+            self._corners = tuple(np.ascontiguousarray(self.triangles[:, k]) for k in range(3))
+        return self._corners
 
     @property
     def vertex_normals(self) -> np.ndarray:
@@ -1084,11 +1092,23 @@ def probe_bound(surfaces, o: int, probe: Probe, t: float) -> float:
     return float(surfaces[o].distances(pts).max()) if pts.shape[0] else 0.0
 
 
-def _longest_edges(P: np.ndarray, T: np.ndarray) -> np.ndarray:
-    """(T,) float64: longest edge of every triangle ``T`` of vertices ``P``."""
-    a, b, c = P[T[:, 0]], P[T[:, 1]], P[T[:, 2]]
-    e = np.maximum(np.maximum(_dot(b - a, b - a), _dot(c - b, c - b)), _dot(a - c, a - c))
-    return np.sqrt(e)
+def _longest_edges(P: np.ndarray, T: np.ndarray, corners: tuple | None = None) -> np.ndarray:
+    """(T,) float64: longest edge of every triangle ``T`` of vertices ``P``.
+
+    Coordinates are gathered one at a time (scalar gathers are ~2.5x faster
+    than gathering rows); the arithmetic is that of ``_dot(b - a, b - a)``.
+    ``corners``: ``T``'s columns as contiguous arrays (:attr:`Surface.corners`).
+    """
+    x, y, z = (np.ascontiguousarray(P[:, k]) for k in range(3))
+    if corners is None:
+        corners = tuple(np.ascontiguousarray(T[:, k]) for k in range(3))
+    out = None
+    for i, j in ((0, 1), (1, 2), (2, 0)):
+        ti, tj = corners[i], corners[j]
+        dx, dy, dz = x[tj] - x[ti], y[tj] - y[ti], z[tj] - z[ti]
+        e = dx * dx + dy * dy + dz * dz
+        out = e if out is None else np.maximum(out, e, out=out)
+    return np.sqrt(out) if out is not None else np.zeros(0)
 
 
 def _edge_bounds(s: Surface, target: np.ndarray, bend: np.ndarray | None) -> np.ndarray:
@@ -1097,9 +1117,9 @@ def _edge_bounds(s: Surface, target: np.ndarray, bend: np.ndarray | None) -> np.
     An edge at ``s`` is ``(1 - s) e0 + s e1 + s (1 - s) eb`` (rest, target, bend),
     no longer than ``max(|e0|, |e1|) + |eb| / 4``.
     """
-    out = np.maximum(s.longest_edges, _longest_edges(target, s.triangles))
+    out = np.maximum(s.longest_edges, _longest_edges(target, s.triangles, s.corners))
     if bend is not None:
-        out += 0.25 * _longest_edges(bend, s.triangles)
+        out += 0.25 * _longest_edges(bend, s.triangles, s.corners)
     return out
 
 

@@ -43,9 +43,9 @@ Usage::
 
     python benchmarks/bench_deviation.py           # full sizes (about 15 minutes)
     python benchmarks/bench_deviation.py --quick   # small sizes (a few minutes)
-    python benchmarks/bench_deviation.py --parts kept e2e   # only some parts
+    python benchmarks/bench_deviation.py --parts kept e2e   # only some parts (deviation-e2e-kept.*)
 
-Writes ``benchmarks/results/deviation.json`` and ``deviation.md``. The
+Writes ``benchmarks/results/deviation.json`` and ``deviation.md`` (with ``--parts``: ``deviation-<parts>.*``). The
 machine may be shared: compare the ratios within one run, not seconds across
 runs (the load average is recorded).
 """
@@ -373,7 +373,9 @@ def main() -> None:
         e2e = end_to_end(rt_shape, 1 if args.quick else args.e2e_repeats)
         lines += _e2e_lines(e2e) + [""]
 
-    write_results("deviation", {"quick": args.quick, "repeats": repeats, "dense_points": DENSE,
+    # some parts only: their own file, so a partial run never replaces the full tables
+    name = "deviation" if set(args.parts) == set(PARTS) else "-".join(["deviation", *sorted(set(args.parts))])
+    write_results(name, {"quick": args.quick, "repeats": repeats, "dense_points": DENSE,
                                 "parts": args.parts, "load_before": load_before, "load_after": _load(),
                                 "floors": floors, "windows": windows, "kept": kept_rows, "end_to_end": e2e},
                   "\n".join(lines).rstrip())

@@ -1408,6 +1408,12 @@ class _OToInterpolate:
             keep = ub > run.threshold
             run.skip(ub[~keep])
             idx, ub = idx[keep], ub[keep]
+            level = run.value
+            if level > 0 and idx.size:  # within the maximum found so far of an advected vertex: cannot raise it
+                near = _Cubes(self.P, level).near(self.Q[idx])
+                if near.any():
+                    run.skip(np.full(1, level))
+                    idx, ub = idx[~near], ub[~near]
         order = np.argsort(-ub, kind="stable")
         self.idx, self.ub, self.pos = idx[order], ub[order], 0
         self.run, self.sf, self.sl = run, sf, sl

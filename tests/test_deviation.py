@@ -291,3 +291,60 @@ def test_point_clouds_use_the_full_cloud_as_surface():
     assert dv.surface_deviation(surfaces, 2, 0, 2, motion, 1.0).value == 0.0
     # and the early reject agrees
     assert not dv.surface_deviation(surfaces, 1, 0, 2, motion, 0.5, bound=0.5 * d.value).exact
+
+
+def _brute_distances(points: np.ndarray, verts: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """Distance from every point to the nearest of all triangles: every (point, triangle) pair, in float64."""
+    out = np.empty(points.shape[0])
+    for s in range(0, points.shape[0], 64):
+        p = points[s:s + 64]
+        k = np.repeat(np.arange(p.shape[0]), tris.shape[0])
+        d = dv._point_triangle_distances(p[k], verts, np.tile(tris, (p.shape[0], 1)))
+        out[s:s + 64] = d.reshape(p.shape[0], tris.shape[0]).min(axis=1)
+    return out
+
+
+def test_exact_deviation_is_the_brute_force_two_sided_vertex_hausdorff():
+    """Against every (vertex, triangle) pair: the bounds, groups, cube certificates and float32 candidate
+    selection that let surface_deviation skip most vertices never change the exact value."""
+    n, cell = 20, 4.5
+    ax = np.arange(n, dtype=np.float64) * cell - (n - 1) / 2.0 * cell
+    x, y, z = np.meshgrid(ax, ax, ax, indexing="ij", sparse=True)
+    sphere = np.sqrt(x ** 2 + y ** 2 + z ** 2).astype(np.float32)
+    ellipsoid = np.sqrt((x / 1.25) ** 2 + y ** 2 + (z / 0.8) ** 2).astype(np.float32)
+
+    def comp(field, iso):
+        v, t = isosurface_mesh(Volume(field, spacing=(cell,) * 3), iso)
+        return split_components(v, t)[0][0]
+
+    comps = [comp(sphere, 16.0), comp(ellipsoid, 27.0), comp(sphere, 34.0)]
+    clouds, h = _clouds(comps, dense=1500)
+    surfaces = dv.Surfaces(comps)
+    motion = dv.window_motion(surfaces[0], surfaces[2], clouds[0], clouds[2],
+                              transport_plan(clouds[0], clouds[2]), radius=dv.default_radius(h))
+    sf, so, sl = surfaces[0], surfaces[1], surfaces[2]
+    for t in (0.2, 0.45, 0.7):
+        pf, pl = motion.positions_f(sf.vertices, t), motion.positions_l(sl.vertices, t)
+        to_o = _brute_distances(np.concatenate([pf, pl]), so.vertices, so.triangles).max()
+        from_o = np.minimum(_brute_distances(so.vertices, pf, sf.triangles),
+                            _brute_distances(so.vertices, pl, sl.triangles)).max()
+        got = dv.surface_deviation(surfaces, 1, 0, 2, motion, t)
+        assert got.exact
+        assert got.value == pytest.approx(max(to_o, from_o), abs=1e-9), t
+
+
+def test_normals_of_a_few_triangles_or_vertices_are_those_of_the_whole_tables(spheres):
+    """Surface.unit_normals_of / vertex_normals_of compute only what a few queries touch: the same bits."""
+    comps = spheres[0]
+    rng = np.random.default_rng(3)
+    lazy, full = dv.Surface(comps[1]), dv.Surface(comps[1])
+    tri = rng.integers(0, lazy.triangles.shape[0], 500)
+    idx = np.concatenate([rng.integers(0, lazy.vertices.shape[0], 300), [0, 0, 5]])
+    got_t, got_v = lazy.unit_normals_of(tri), lazy.vertex_normals_of(idx)
+    assert lazy._unormals is None and lazy._vnormals is None  # computed for those only
+    assert np.array_equal(got_t, full.unit_normals[tri])
+    assert np.array_equal(got_v, full.vertex_normals[idx])
+    assert np.array_equal(dv._longest_edges(full.vertices, full.triangles),
+                          np.sqrt(np.max([dv._dot(full.vertices[full.triangles[:, j]] - full.vertices[full.triangles[:, i]],
+                                                  full.vertices[full.triangles[:, j]] - full.vertices[full.triangles[:, i]])
+                                          for i, j in ((0, 1), (1, 2), (2, 0))], axis=0)))

@@ -94,7 +94,10 @@ could beat the largest distance found so far.
   (``rho`` = ``reach`` / sqrt(3) bounds the distance from any point of a
   triangle with no edge longer than ``reach`` to its nearest corner; the few
   advected triangles that may be longer, torn apart by the motion, are
-  listed per window in :class:`Motion` and checked one by one).
+  listed per window in :class:`Motion` and checked one by one). Before any
+  of that, the vertices of ``o`` that share a cube with an advected vertex
+  at the largest distance found so far (:class:`_Cubes`) are within it and
+  are not measured: they cannot raise the maximum.
 
 Both directions are interleaved (representatives, then the points with the
 largest bounds, then the rest). With a ``bound`` the computation stops at the

@@ -274,6 +274,11 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
                      a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
 
 
+def _face_normals(v: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(len(t), 3) float64: ``(b - a) x (c - a)`` of triangles ``t`` of vertices ``v`` (row-wise)."""
+    return _cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
+
+
 def _unit(v: np.ndarray) -> np.ndarray:
     n = np.sqrt(_dot(v, v))
     out = np.zeros_like(v)
@@ -496,9 +501,14 @@ class Surface:
     def face_normals(self) -> np.ndarray:
         """(T, 3) float64: ``(b - a) x (c - a)`` of every triangle (length twice its area)."""
         if self._fnormals is None:
-            v, t = self.vertices, self.triangles
-            self._fnormals = _cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
+            self._fnormals = _face_normals(self.vertices, self.triangles)
         return self._fnormals
+
+    def face_normals_of(self, tri: np.ndarray) -> np.ndarray:
+        """``face_normals[tri]``: from the table when it exists, else for those triangles alone (same values)."""
+        if self._fnormals is not None:
+            return self._fnormals[tri]
+        return _face_normals(self.vertices, self.triangles[tri])
 
     @property
     def unit_normals(self) -> np.ndarray:
@@ -515,10 +525,7 @@ class Surface:
         reject) never computes the normals of all its triangles.
         """
         if self._unormals is None and tri.shape[0] * _PART < self.triangles.shape[0]:
-            if self._fnormals is not None:
-                return _unit(self._fnormals[tri])
-            v, t = self.vertices, self.triangles[tri]
-            return _unit(_cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]]))
+            return _unit(self.face_normals_of(tri))
         return self.unit_normals[tri]
 
     @property
@@ -562,13 +569,7 @@ class Surface:
             want[idx] = True
             flat = self.triangles.ravel()
             sel = np.flatnonzero(want[flat])
-            tri = sel // 3
-            if self._fnormals is not None:
-                fn = self._fnormals[tri]
-            else:
-                v, t = self.vertices, self.triangles[tri]
-                fn = _cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
-            at = flat[sel]
+            fn, at = self.face_normals_of(sel // 3), flat[sel]
             return _unit(np.stack([np.bincount(at, weights=fn[:, k], minlength=nv)[idx] for k in range(3)], axis=1))
         return self.vertex_normals[idx]
 

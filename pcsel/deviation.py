@@ -1399,10 +1399,7 @@ class _OToInterpolate:
         self.P = np.concatenate([Pf, Pl])
         self.Q = so.vertices
         if run.floor is not None:  # certifying: the vertices near an advected vertex need no bound
-            near = _Cubes(self.P, run.floor).near(self.Q)
-            if near.any():
-                run.skip(np.full(1, run.floor))
-            idx = np.flatnonzero(~near)
+            idx = np.flatnonzero(self._beyond(self.Q, run.floor, run))
             ub = np.full(idx.size, np.inf)  # the chunks bound them (nearest advected vertices)
         else:
             reps = np.concatenate([gf.reps, gl.reps + Pf.shape[0]])
@@ -1412,17 +1409,24 @@ class _OToInterpolate:
             keep = ub > run.threshold
             run.skip(ub[~keep])
             idx, ub = idx[keep], ub[keep]
-            level = run.value
-            if level > 0 and idx.size:  # within the maximum found so far of an advected vertex: cannot raise it
-                near = _Cubes(self.P, level).near(self.Q[idx])
-                if near.any():
-                    run.skip(np.full(1, level))
-                    idx, ub = idx[~near], ub[~near]
+            if run.value > 0 and idx.size:  # within the maximum found so far of an advected vertex: cannot raise it
+                far = self._beyond(self.Q[idx], run.value, run)
+                idx, ub = idx[far], ub[far]
         order = np.argsort(-ub, kind="stable")
         self.idx, self.ub, self.pos = idx[order], ub[order], 0
         self.run, self.sf, self.sl = run, sf, sl
         self._tree: cKDTree | None = None
         self._mesh: _Union | None = None
+
+    def _beyond(self, Q: np.ndarray, level: float, run: _Running) -> np.ndarray:
+        """(len(Q),) bool: not certified within ``level`` of an advected vertex (:class:`_Cubes`).
+
+        The certified ones are left unmeasured: ``run`` records ``level`` as their bound.
+        """
+        near = _Cubes(self.P, level).near(Q)
+        if near.any():
+            run.skip(np.full(1, level))
+        return ~near
 
     def resolve(self, limit: int | None = None) -> None:
         """Resolve the next chunks (at most ``limit`` points; all when ``None``)."""

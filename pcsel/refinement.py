@@ -287,6 +287,11 @@ def join_chunks(n: int, chunks: Sequence[tuple[int, list[Segment]]],
         if segs:
             idx.setdefault(segs[-1].end, len(segs))
         at.append(idx)
+
+    def later(k: int, pos: int):
+        """(chunk, segment index) of the first walk after chunk ``k`` with a segment start at ``pos``."""
+        return next(((j, at[j][pos]) for j in range(k + 1, len(chunks)) if pos in at[j]), None)
+
     out: list[Segment] = []
     k, i, pos = 0, 0, 0
     while True:
@@ -296,7 +301,7 @@ def join_chunks(n: int, chunks: Sequence[tuple[int, list[Segment]]],
             pos = segs[-1].end
         if pos >= n - 1:
             return out
-        nxt = next(((j, at[j][pos]) for j in range(k + 1, len(chunks)) if pos in at[j]), None)
+        nxt = later(k, pos)
         if nxt is None:  # no later walk passed through here: walk on until one did
             targets = frozenset(p for j in range(k + 1, len(chunks)) for p in at[j] if p > pos)
             more = resume(pos, targets)
@@ -305,7 +310,7 @@ def join_chunks(n: int, chunks: Sequence[tuple[int, list[Segment]]],
                 pos = more[-1].end
             if pos >= n - 1 or not more:
                 return out
-            nxt = next((j, at[j][pos]) for j in range(k + 1, len(chunks)) if pos in at[j])
+            nxt = later(k, pos)  # the resumed walk stopped at a start in targets
         k, i = nxt
 
 

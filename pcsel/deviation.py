@@ -128,6 +128,7 @@ surfaces, so that epsilon can be set well below the dense sample spacing.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -169,6 +170,27 @@ _FIRST_BATCH = 16
 _BATCH = 512
 #: A query touching fewer than 1/_PART of a node's triangles (vertices) gets their normals alone.
 _PART = 8
+
+
+def _threads() -> int:
+    """Threads of Open3D's scene queries: this process's cores, named (cached).
+
+    Open3D's automatic choice (0) spends ~20 % more CPU for the same work
+    (measured: 0.43 against 0.35 CPU s for 250k closest points on 2 cores, and
+    0.22 against 0.18 s wall); naming the count gives the one-thread CPU time
+    at the two-thread wall time. Every query is answered on its own, so the
+    results do not depend on it.
+    """
+    global _THREADS
+    if _THREADS is None:
+        try:
+            _THREADS = max(1, len(os.sched_getaffinity(0)))
+        except (AttributeError, OSError):  # pragma: no cover - not Linux
+            _THREADS = max(1, os.cpu_count() or 1)
+    return _THREADS
+
+
+_THREADS: int | None = None
 
 
 def default_radius(h: float) -> float:
@@ -704,7 +726,7 @@ class Surface:
             run.add(d)
             return d
         q = _writeable(points - self.centre, np.float32)
-        d32 = self.scene.compute_distance(o3d.core.Tensor(q)).numpy().astype(np.float64)
+        d32 = self.scene.compute_distance(o3d.core.Tensor(q), nthreads=_threads()).numpy().astype(np.float64)
         tol = self._tolerance(points, float(d32.max()))
         ub = d32 + tol
         near_max = d32 >= d32.max() - 2.0 * tol  # the others are below an exact candidate's distance
@@ -720,7 +742,7 @@ class Surface:
 
     def _primitives(self, points: np.ndarray) -> np.ndarray:
         q = _writeable(points - self.centre, np.float32)
-        res = self.scene.compute_closest_points(o3d.core.Tensor(q))
+        res = self.scene.compute_closest_points(o3d.core.Tensor(q), nthreads=_threads())
         return res["primitive_ids"].numpy().astype(np.int64)
 
 

@@ -348,3 +348,26 @@ def test_normals_of_a_few_triangles_or_vertices_are_those_of_the_whole_tables(sp
                           np.sqrt(np.max([dv._dot(full.vertices[full.triangles[:, j]] - full.vertices[full.triangles[:, i]],
                                                   full.vertices[full.triangles[:, j]] - full.vertices[full.triangles[:, i]])
                                           for i, j in ((0, 1), (1, 2), (2, 0))], axis=0)))
+
+
+def test_short_axis_reductions_are_numpys_own():
+    """The column-by-column reductions and IDW blend give the bits of numpy's axis= / einsum forms."""
+    rng = np.random.default_rng(5)
+    X = rng.normal(size=(1000, 3))
+    X[7, 1] = np.nan
+    assert np.array_equal(dv._col_min(X[:, [0, 2]]), X[:, [0, 2]].min(axis=0))
+    assert np.array_equal(dv._col_max(X), X.max(axis=0), equal_nan=True)
+    B = rng.random((1000, 4)) < 0.7
+    assert np.array_equal(dv._rows_all(B), B.all(axis=1))
+    X[3] = 0.0
+    assert np.array_equal(dv._rows_any(X), X.any(axis=1))
+    for k in (1, 2, 4):
+        dist = rng.random((500, k))
+        dist[:40, 0] = 0.0  # on a cloud point: that point alone
+        idx, disp = rng.integers(0, 60, (500, k)), rng.normal(size=(60, 3))
+        with np.errstate(divide="ignore"):
+            w = 1.0 / dist
+        on = ~np.isfinite(w).all(axis=1)
+        w[on] = (dist[on] == 0).astype(np.float64)
+        w /= w.sum(axis=1, keepdims=True)
+        assert np.array_equal(dv._idw_weights(dist, idx, disp), np.einsum("ij,ijk->ik", w, disp[idx]))

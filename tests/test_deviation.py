@@ -371,3 +371,24 @@ def test_short_axis_reductions_are_numpys_own():
         w[on] = (dist[on] == 0).astype(np.float64)
         w /= w.sum(axis=1, keepdims=True)
         assert np.array_equal(dv._idw_weights(dist, idx, disp), np.einsum("ij,ijk->ik", w, disp[idx]))
+
+
+def test_ball_neighbours_and_median_are_brute_force():
+    """ball_neighbours: every point closer than the radius, itself first; the smoothing is their median."""
+    rng = np.random.default_rng(8)
+    P = rng.normal(size=(400, 3)) * [5.0, 5.0, 0.3]
+    P[1] = P[0] + [1.5, 0.0, 0.0]  # exactly at the radius: not "closer than"
+    radius = 1.5
+    nb = dv.ball_neighbours(P, radius)
+    n = P.shape[0]
+    assert nb.dtype == np.int32 and (nb[:, 0] == np.arange(n)).all()
+    gap = np.sqrt(((P[:, None, :] - P[None, :, :]) ** 2).sum(axis=2))
+    for i in range(n):
+        got = nb[i][nb[i] < n]
+        assert len(set(got.tolist())) == got.size and (nb[i][got.size:] == n).all()
+        assert set(got.tolist()) == set(np.flatnonzero(gap[i] < radius).tolist())
+    assert 1 not in nb[0]
+    d = rng.normal(size=(n, 3))
+    want = np.array([np.median(d[gap[i] < radius], axis=0) for i in range(n)])
+    assert np.allclose(dv._median_smooth(P, d, radius, nb), want, rtol=0, atol=1e-12)
+    assert np.array_equal(dv.ball_neighbours(P[:1], radius), [[0]])

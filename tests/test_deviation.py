@@ -377,7 +377,7 @@ def test_ball_neighbours_and_median_are_brute_force():
     """ball_neighbours: every point closer than the radius, itself first; the smoothing is their median."""
     rng = np.random.default_rng(8)
     P = rng.normal(size=(400, 3)) * [5.0, 5.0, 0.3]
-    P[1] = P[0] + [1.5, 0.0, 0.0]  # exactly at the radius: not "closer than"
+    P[0], P[1] = [0.25, 0.5, 0.0], [1.75, 0.5, 0.0]  # exactly the radius apart (dyadic): not "closer than"
     radius = 1.5
     nb = dv.ball_neighbours(P, radius)
     n = P.shape[0]

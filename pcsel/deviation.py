@@ -127,6 +127,7 @@ surfaces, so that epsilon can be set well below the dense sample spacing.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from collections.abc import Sequence
@@ -172,6 +173,7 @@ _BATCH = 512
 _PART = 8
 
 
+@functools.cache
 def _threads() -> int:
     """Threads of Open3D's scene queries: this process's cores, named (cached).
 
@@ -181,16 +183,10 @@ def _threads() -> int:
     at the two-thread wall time. Every query is answered on its own, so the
     results do not depend on it.
     """
-    global _THREADS
-    if _THREADS is None:
-        try:
-            _THREADS = max(1, len(os.sched_getaffinity(0)))
-        except (AttributeError, OSError):  # pragma: no cover - not Linux
-            _THREADS = max(1, os.cpu_count() or 1)
-    return _THREADS
-
-
-_THREADS: int | None = None
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
 
 
 def default_radius(h: float) -> float:
@@ -311,6 +307,19 @@ def _rows_all(b: np.ndarray) -> np.ndarray:
     for k in range(1, b.shape[1]):
         out &= b[:, k]
     return out
+
+
+def _rows_sum(a: np.ndarray) -> np.ndarray:
+    """``a.sum(axis=1)`` of an (N, k) float array (k < 8: numpy adds a row's entries in order, as here)."""
+    out = a[:, 0].copy()
+    for k in range(1, a.shape[1]):
+        out += a[:, k]
+    return out
+
+
+def _columns(a: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The columns of an (N, k) array, each contiguous (scalar gathers from them are ~2.5x faster than rows)."""
+    return tuple(np.ascontiguousarray(a[:, k]) for k in range(a.shape[1]))
 
 
 def _rows_any(b: np.ndarray) -> np.ndarray:
@@ -592,7 +601,7 @@ class Surface:
     def corners(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The triangles' three corner columns, each contiguous (cached)."""
         if self._corners is None:
-            self._corners = tuple(np.ascontiguousarray(self.triangles[:, k]) for k in range(3))
+            self._corners = _columns(self.triangles)
         return self._corners
 
     @property
@@ -821,7 +830,7 @@ def ball_neighbours(P: np.ndarray, radius: float) -> np.ndarray:
     rows, cols = rows[order], cols[order]
     count = np.bincount(rows, minlength=n)
     out = np.full((n, max(1, int(count.max(initial=1)))), n, np.int32)
-    out[rows, np.arange(rows.size) - np.repeat(np.cumsum(count) - count, count)] = cols
+    out[rows, _ranks(count)] = cols
     return out
 
 
@@ -866,17 +875,12 @@ def _idw_weights(dist: np.ndarray, idx: np.ndarray, disp: np.ndarray) -> np.ndar
     on = ~_rows_all(np.isfinite(w))  # on a cloud point: that point alone
     if on.any():
         w[on] = (dist[on] == 0).astype(np.float64)
-    total = w[:, 0].copy()
-    for j in range(1, w.shape[1]):  # column by column: the row sums of w.sum(axis=1), ~5x faster
-        total += w[:, j]
-    w /= total[:, None]
+    w /= _rows_sum(w)[:, None]
     # sum_j w_ij disp[idx_ij], one coordinate and one neighbour at a time (scalar gathers; the terms in
     # the order and the arithmetic of einsum("ij,ijk->ik", w, disp[idx]), 2x faster)
-    wc = [np.ascontiguousarray(w[:, j]) for j in range(w.shape[1])]
-    ic = [np.ascontiguousarray(idx[:, j]) for j in range(idx.shape[1])]
+    wc, ic = _columns(w), _columns(idx)
     out = np.empty((w.shape[0], 3))
-    for k in range(3):
-        d = np.ascontiguousarray(disp[:, k])
+    for k, d in enumerate(_columns(disp)):
         acc = wc[0] * d[ic[0]]
         for j in range(1, len(wc)):
             acc += wc[j] * d[ic[j]]
@@ -1183,16 +1187,18 @@ def _longest_edges(P: np.ndarray, T: np.ndarray, corners: tuple | None = None) -
     than gathering rows); the arithmetic is that of ``_dot(b - a, b - a)``.
     ``corners``: ``T``'s columns as contiguous arrays (:attr:`Surface.corners`).
     """
-    x, y, z = (np.ascontiguousarray(P[:, k]) for k in range(3))
-    if corners is None:
-        corners = tuple(np.ascontiguousarray(T[:, k]) for k in range(3))
-    out = None
-    for i, j in ((0, 1), (1, 2), (2, 0)):
+    x, y, z = _columns(P)
+    corners = _columns(T) if corners is None else corners
+
+    def squared(i: int, j: int) -> np.ndarray:
         ti, tj = corners[i], corners[j]
         dx, dy, dz = x[tj] - x[ti], y[tj] - y[ti], z[tj] - z[ti]
-        e = dx * dx + dy * dy + dz * dz
-        out = e if out is None else np.maximum(out, e, out=out)
-    return np.sqrt(out) if out is not None else np.zeros(0)
+        return dx * dx + dy * dy + dz * dz
+
+    out = squared(0, 1)
+    np.maximum(out, squared(1, 2), out=out)
+    np.maximum(out, squared(2, 0), out=out)
+    return np.sqrt(out)
 
 
 def _edge_bounds(s: Surface, target: np.ndarray, bend: np.ndarray | None) -> np.ndarray:
@@ -1629,8 +1635,13 @@ def _gather(indptr: np.ndarray, items: np.ndarray, rows: np.ndarray) -> tuple[np
     start, stop = indptr[rows], indptr[rows + 1]
     count = stop - start
     owner = np.repeat(np.arange(rows.shape[0]), count)
-    offs = np.arange(owner.shape[0]) - np.repeat(np.cumsum(count) - count, count)
+    offs = _ranks(count)
     return owner, items[np.repeat(start, count) + offs]
+
+
+def _ranks(count: np.ndarray) -> np.ndarray:
+    """Position of every item within its row, rows of ``count`` items laid end to end: 0..count[r]-1 each."""
+    return np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
 
 
 def _segment_min(owner: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:

@@ -361,6 +361,10 @@ def test_short_axis_reductions_are_numpys_own():
     assert np.array_equal(dv._rows_all(B), B.all(axis=1))
     X[3] = 0.0
     assert np.array_equal(dv._rows_any(X), X.any(axis=1))
+    W = rng.random((1000, 4))
+    assert np.array_equal(dv._rows_sum(W), W.sum(axis=1))
+    assert all(c.flags.c_contiguous and np.array_equal(c, W[:, k]) for k, c in enumerate(dv._columns(W)))
+    assert np.array_equal(dv._ranks(np.array([2, 0, 3, 1])), [0, 1, 0, 1, 2, 0])
     for k in (1, 2, 4):
         dist = rng.random((500, k))
         dist[:40, 0] = 0.0  # on a cloud point: that point alone

@@ -137,6 +137,7 @@ import numpy as np
 import open3d as o3d
 from scipy.spatial import cKDTree
 
+from ._sparse_mcf import _unique
 from .errors import ParameterError
 from .transport import TransportPlan
 
@@ -1361,7 +1362,7 @@ class _Cubes:
                 occupied = np.zeros(size, bool)
                 occupied[code] = True
             else:
-                occupied = np.unique(code)
+                occupied = _unique(code)  # np.sort and a neighbour test: 10x np.unique's hashing
             self.grids[k] = (side, span, occupied)
         return side, span, occupied
 
@@ -1624,7 +1625,7 @@ class _Union:
             owner = np.concatenate([owner, lo])
             tris = np.concatenate([tris, self.long[s + li]])
         nt = self.T.shape[0]
-        key = np.unique(owner.astype(np.int64) * nt + tris)
+        key = _unique(owner.astype(np.int64) * nt + tris)
         owner, tris = key // nt, key % nt
         d = _point_triangle_distances(Q[owner], self.P, self.T[tris])
         return np.minimum(_segment_min(owner, d, Q.shape[0]), ub)

@@ -170,6 +170,9 @@ WORKERS = 1
 #: Query points resolved exactly per batch in the ``o -> interpolate`` direction (doubling up to it).
 _FIRST_BATCH = 16
 _BATCH = 512
+#: Leaf size of the k-d tree of a window's advected vertices, built for each node's ``o -> interpolate`` search:
+#: 17 ms against 25 ms at scipy's default 16 for 160k vertices, and its queries no slower (measured).
+_LEAF = 64
 #: A query touching fewer than 1/_PART of a node's triangles (vertices) gets their normals alone.
 _PART = 8
 
@@ -1531,7 +1534,7 @@ class _OToInterpolate:
     def _chunk(self, Qs: np.ndarray, ub: np.ndarray) -> None:
         run = self.run
         if self._tree is None:
-            self._tree = cKDTree(self.P, balanced_tree=False, compact_nodes=False)
+            self._tree = cKDTree(self.P, leafsize=_LEAF, balanced_tree=False, compact_nodes=False)
             if not (self.sf.is_cloud or self.sl.is_cloud):
                 self._mesh = _Union(self.P, self.sf, self.sl, self.motion)
         tree, mesh = self._tree, self._mesh

@@ -396,3 +396,21 @@ def test_ball_neighbours_and_median_are_brute_force():
     want = np.array([np.median(d[gap[i] < radius], axis=0) for i in range(n)])
     assert np.allclose(dv._median_smooth(P, d, radius, nb), want, rtol=0, atol=1e-12)
     assert np.array_equal(dv.ball_neighbours(P[:1], radius), [[0]])
+
+
+def test_voxel_groups_are_the_cubes_with_the_vertex_nearest_the_centre():
+    """Groups: one per occupied cube; its representative the nearest the centre, ties the lowest index."""
+    rng = np.random.default_rng(11)
+    V = rng.integers(-4, 5, (600, 3)) * 0.25 + rng.integers(0, 2, (600, 1)) * 0.125
+    V = np.concatenate([V, V[:50]])  # duplicated vertices: equal distances, the lower index wins
+    for side in (0.5, 1.0, 3.0):
+        g = dv._voxel_groups(V, side)
+        cube = [tuple(c) for c in np.floor(V / side).astype(int)]
+        d2 = (((V / side - np.floor(V / side) - 0.5) ** 2)).sum(axis=1)
+        want = {}
+        for i, c in enumerate(cube):
+            if c not in want or (d2[i], i) < (d2[want[c]], want[c]):
+                want[c] = i
+        assert np.array_equal(g.reps, sorted(want.values()))
+        assert np.array_equal(np.sort(np.concatenate([g.reps, g.members])), np.arange(V.shape[0]))
+        assert all(g.reps[g.rep_of[i]] == want[c] for i, c in enumerate(cube))

@@ -334,22 +334,33 @@ def _rows_any(b: np.ndarray) -> np.ndarray:
     return out
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
-                     a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
-                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
+def _face_normals(v: np.ndarray, t: np.ndarray, columns: tuple | None = None,
+                  corners: tuple | None = None) -> np.ndarray:
+    """(len(t), 3) float64: ``(b - a) x (c - a)`` of triangles ``t`` of vertices ``v`` (row-wise).
 
-
-def _face_normals(v: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """(len(t), 3) float64: ``(b - a) x (c - a)`` of triangles ``t`` of vertices ``v`` (row-wise)."""
-    return _cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
+    One coordinate at a time from contiguous columns (``columns``: ``v``'s,
+    ``corners``: ``t``'s, when the caller keeps them): 1.7x faster than
+    gathering rows, and the arithmetic of the row-wise cross product.
+    """
+    x, y, z = _columns(v) if columns is None else columns
+    i, j, k = _columns(t) if corners is None else corners
+    ax, ay, az = x[i], y[i], z[i]
+    ux, uy, uz = x[j] - ax, y[j] - ay, z[j] - az
+    wx, wy, wz = x[k] - ax, y[k] - ay, z[k] - az
+    out = np.empty((t.shape[0], 3))
+    out[:, 0] = uy * wz - uz * wy
+    out[:, 1] = uz * wx - ux * wz
+    out[:, 2] = ux * wy - uy * wx
+    return out
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
+    """Rows of ``v`` divided by their length (zero where the length is not positive): dividing every row,
+    then clearing those, is 6x faster than dividing the selected rows alone, and gives their bits."""
     n = np.sqrt(_dot(v, v))
-    out = np.zeros_like(v)
-    ok = n > 0
-    out[ok] = v[ok] / n[ok, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = v / n[:, None]
+    out[~(n > 0)] = 0.0
     return out
 
 
@@ -536,6 +547,7 @@ class Surface:
         self._longest: np.ndarray | None = None
         self._edge_length: float | None = None
         self._corners: tuple | None = None
+        self._columns: tuple | None = None
 
     def cubes(self, bound: float) -> "_Cubes":
         """:class:`_Cubes` of the vertices at ``bound`` (cached per bound)."""
@@ -573,14 +585,14 @@ class Surface:
     def face_normals(self) -> np.ndarray:
         """(T, 3) float64: ``(b - a) x (c - a)`` of every triangle (length twice its area)."""
         if self._fnormals is None:
-            self._fnormals = _face_normals(self.vertices, self.triangles)
+            self._fnormals = _face_normals(self.vertices, self.triangles, self.columns, self.corners)
         return self._fnormals
 
     def face_normals_of(self, tri: np.ndarray) -> np.ndarray:
         """``face_normals[tri]``: from the table when it exists, else for those triangles alone (same values)."""
         if self._fnormals is not None:
             return self._fnormals[tri]
-        return _face_normals(self.vertices, self.triangles[tri])
+        return _face_normals(self.vertices, self.triangles[tri], self.columns)
 
     @property
     def unit_normals(self) -> np.ndarray:
@@ -613,6 +625,13 @@ class Surface:
         if self._corners is None:
             self._corners = _columns(self.triangles)
         return self._corners
+
+    @property
+    def columns(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The vertices' three coordinate columns, each contiguous (cached)."""
+        if self._columns is None:
+            self._columns = _columns(self.vertices)
+        return self._columns
 
     @property
     def vertex_normals(self) -> np.ndarray:

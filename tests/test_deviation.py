@@ -365,6 +365,16 @@ def test_short_axis_reductions_are_numpys_own():
     assert np.array_equal(dv._rows_sum(W), W.sum(axis=1))
     assert all(c.flags.c_contiguous and np.array_equal(c, W[:, k]) for k, c in enumerate(dv._columns(W)))
     assert np.array_equal(dv._ranks(np.array([2, 0, 3, 1])), [0, 1, 0, 1, 2, 0])
+    T = rng.integers(0, 1000, (700, 3))
+    want = np.cross(X[T[:, 1]] - X[T[:, 0]], X[T[:, 2]] - X[T[:, 0]])
+    assert np.array_equal(dv._face_normals(X, T), want, equal_nan=True)
+    assert np.array_equal(dv._face_normals(X, T, dv._columns(X), dv._columns(T)), want, equal_nan=True)
+    want[:5] = 0.0  # zero rows stay zero, the others are divided by their length
+    n = np.sqrt((want ** 2).sum(axis=1))
+    ok = n > 0
+    expect = np.zeros_like(want)
+    expect[ok] = want[ok] / n[ok, None]
+    assert np.array_equal(dv._unit(want), expect)
     for k in (1, 2, 4):
         dist = rng.random((500, k))
         dist[:40, 0] = 0.0  # on a cloud point: that point alone

@@ -1384,7 +1384,7 @@ class _Cubes:
     def _grid(self, k: int):
         side, span, occupied = self.grids[k]
         if occupied is None:  # built on first use: a dense occupancy, or the sorted codes of a large grid
-            code = self._code(np.floor((self.P - self.lo) / side).astype(np.int64), span)
+            code = self._cells(self.P, self.lo, side, span)[0]
             size = int(np.prod(span))
             if size <= _DENSE_CUBES:
                 occupied = np.zeros(size, bool)
@@ -1395,17 +1395,31 @@ class _Cubes:
         return side, span, occupied
 
     @staticmethod
-    def _code(c: np.ndarray, span: np.ndarray) -> np.ndarray:
-        return (c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2]
+    def _cells(X: np.ndarray, lo: np.ndarray, side: float, span: np.ndarray,
+               margin: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """Cube code of every row of ``X``, and whether its cube lies ``margin`` cubes inside the grid.
+
+        One coordinate at a time (2x faster than flooring the rows; the same
+        arithmetic, so the same codes where the cube is inside).
+        """
+        code = inside = None
+        for k in range(X.shape[1]):
+            c = np.floor((X[:, k] - lo[k]) / side).astype(np.int64)
+            ok = (c >= margin) & (c < span[k] - margin)
+            code = c if code is None else code * span[k] + c
+            inside = ok if inside is None else inside & ok
+        return code, inside
 
     @staticmethod
-    def _holds(occupied: np.ndarray, code: np.ndarray) -> np.ndarray:
+    def _holds(occupied: np.ndarray, code: np.ndarray, ascending: bool = False) -> np.ndarray:
+        """Whether the cubes ``code`` are occupied (``ascending``: the codes are sorted already)."""
         if occupied.dtype == bool:
             return occupied[code]
+        if ascending:
+            return occupied[np.minimum(np.searchsorted(occupied, code), occupied.size - 1)] == code
         order = np.argsort(code, kind="stable")  # sorted needles: a merge, not random probes
-        at = np.minimum(np.searchsorted(occupied, code[order]), occupied.size - 1)
         out = np.empty(code.size, bool)
-        out[order] = occupied[at] == code[order]
+        out[order] = _Cubes._holds(occupied, code[order], True)
         return out
 
     def near(self, Q: np.ndarray) -> np.ndarray:
@@ -1414,22 +1428,22 @@ class _Cubes:
         if self.lo is None or Q.shape[0] == 0:
             return out
         s1, span1, occ1 = self._grid(0)
-        c = np.floor((Q - self.lo) / s1).astype(np.int64)
-        inside = _rows_all((c >= 0) & (c < span1))
-        out[inside] = self._holds(occ1, self._code(c[inside], span1))
+        code, inside = self._cells(Q, self.lo, s1, span1)
+        out[inside] = self._holds(occ1, code[inside])
         rest = np.flatnonzero(~out)
         if rest.size:
             s2, span2, occ2 = self._grid(1)
-            c = np.floor((Q[rest] - self.lo) / s2).astype(np.int64)
-            inside = _rows_all((c >= 1) & (c < span2 - 1))  # outer cells are 3 cubes from P
-            rest, c = rest[inside], c[inside]
-            code = self._code(c, span2)
+            code, inside = self._cells(Q[rest], self.lo, s2, span2, margin=1)  # outer cells are 3 cubes from P
+            rest, code = rest[inside], code[inside]
+            if occ2.dtype != bool:  # sorted once: every offset keeps the order (and so do subsets)
+                order = np.argsort(code, kind="stable")
+                rest, code = rest[order], code[order]
             found = np.zeros(rest.size, bool)
             for off in (_OFFSETS[:, 0] * span2[1] + _OFFSETS[:, 1]) * span2[2] + _OFFSETS[:, 2]:
                 todo = np.flatnonzero(~found)
                 if todo.size == 0:
                     break
-                found[todo] = self._holds(occ2, code[todo] + off)
+                found[todo] = self._holds(occ2, code[todo] + off, ascending=True)
             out[rest] = found
         return out
 

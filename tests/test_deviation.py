@@ -424,3 +424,16 @@ def test_voxel_groups_are_the_cubes_with_the_vertex_nearest_the_centre():
         assert np.array_equal(g.reps, sorted(want.values()))
         assert np.array_equal(np.sort(np.concatenate([g.reps, g.members])), np.arange(V.shape[0]))
         assert all(g.reps[g.rep_of[i]] == want[c] for i, c in enumerate(cube))
+
+
+def test_rings_are_the_triangles_around_every_vertex_in_order():
+    """Surface.rings: per vertex, the triangles that use it, in triangle order (a corner used twice: twice)."""
+    rng = np.random.default_rng(12)
+    T = rng.integers(0, 40, (300, 3))
+    T[:5, 1] = T[:5, 0]  # degenerate triangles list their vertex once per corner
+    s = dv.Surface((rng.normal(size=(45, 3)), T))
+    indptr, ring = s.rings
+    assert ring.dtype == np.int32 and indptr[-1] == T.size
+    for v in range(45):
+        want = [t for t in range(T.shape[0]) for c in T[t] if c == v]
+        assert ring[indptr[v]:indptr[v + 1]].tolist() == want

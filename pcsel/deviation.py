@@ -677,10 +677,7 @@ class Surface:
         if self._ring is None:
             nv = self.vertices.shape[0]
             flat = self.triangles.ravel()
-            # the entries of every vertex in their order in ``flat``: a stable argsort of ``flat``, by
-            # scipy's counting sort from coordinates to CSR (each column once, so nothing is merged): 2.4x
-            order = sparse.csr_matrix((np.ones(flat.size, np.int8), (flat, np.arange(flat.size))),
-                                      shape=(nv, flat.size)).indices
+            order = _stable_order(flat, nv)
             indptr = np.zeros(nv + 1, np.int64)
             np.cumsum(np.bincount(flat, minlength=nv), out=indptr[1:])
             self._ring = (indptr, (order // 3).astype(np.int32))
@@ -848,8 +845,8 @@ def _barycentric(A: np.ndarray, B: np.ndarray, plan: TransportPlan) -> tuple[np.
 def ball_neighbours(P: np.ndarray, radius: float) -> np.ndarray:
     """(n, k) int32: the points of ``P`` closer than ``radius`` to each point, itself first, padded with ``n``.
 
-    The others follow in index order (the median of step 3 does not depend
-    on it). From the pairs of a k-d tree: ``query_pairs`` and the padding
+    The others follow in the order of the k-d tree's pairs (the median of
+    step 3 does not depend on it). From the pairs of a k-d tree: ``query_pairs`` and the padding
     take half the time of nearest-neighbour queries with a distance bound,
     which must be repeated with a larger ``k`` whenever one ball holds more
     points than asked for (measured: 0.38 against 0.77 s for the 32 dense
@@ -865,7 +862,7 @@ def ball_neighbours(P: np.ndarray, radius: float) -> np.ndarray:
     self_ = np.arange(n)
     rows = np.concatenate([self_, pairs[:, 0], pairs[:, 1]])
     cols = np.concatenate([self_, pairs[:, 1], pairs[:, 0]])
-    order = np.argsort(rows, kind="stable")  # each point's row: itself first, then by index
+    order = _stable_order(rows, n)  # each point's row: itself first, then the pairs in their order
     rows, cols = rows[order], cols[order]
     count = np.bincount(rows, minlength=n)
     out = np.full((n, max(1, int(count.max(initial=1)))), n, np.int32)
@@ -1691,6 +1688,13 @@ def _gather(indptr: np.ndarray, items: np.ndarray, rows: np.ndarray) -> tuple[np
     owner = np.repeat(np.arange(rows.shape[0]), count)
     offs = _ranks(count)
     return owner, items[np.repeat(start, count) + offs]
+
+
+def _stable_order(keys: np.ndarray, n: int) -> np.ndarray:
+    """``np.argsort(keys, kind="stable")`` of integer keys in ``0..n-1``, by scipy's counting sort from
+    coordinates to CSR (every column once, so nothing is merged): 2.4x faster at 475k keys."""
+    return sparse.csr_matrix((np.ones(keys.size, np.int8), (keys, np.arange(keys.size))),
+                             shape=(n, keys.size)).indices
 
 
 def _ranks(count: np.ndarray) -> np.ndarray:

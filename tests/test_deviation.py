@@ -365,6 +365,8 @@ def test_short_axis_reductions_are_numpys_own():
     assert np.array_equal(dv._rows_sum(W), W.sum(axis=1))
     assert all(c.flags.c_contiguous and np.array_equal(c, W[:, k]) for k, c in enumerate(dv._columns(W)))
     assert np.array_equal(dv._ranks(np.array([2, 0, 3, 1])), [0, 1, 0, 1, 2, 0])
+    keys = rng.integers(0, 50, 2000)
+    assert np.array_equal(dv._stable_order(keys, 60), np.argsort(keys, kind="stable"))
     T = rng.integers(0, 1000, (700, 3))
     want = np.cross(X[T[:, 1]] - X[T[:, 0]], X[T[:, 2]] - X[T[:, 0]])
     assert np.array_equal(dv._face_normals(X, T), want, equal_nan=True)

@@ -845,11 +845,11 @@ def ball_neighbours(P: np.ndarray, radius: float) -> np.ndarray:
     """(n, k) int32: the points of ``P`` closer than ``radius`` to each point, itself first, padded with ``n``.
 
     The others follow in the order of the k-d tree's pairs (the median of
-    step 3 does not depend on it). From the pairs of a k-d tree: ``query_pairs`` and the padding
-    take half the time of nearest-neighbour queries with a distance bound,
-    which must be repeated with a larger ``k`` whenever one ball holds more
-    points than asked for (measured: 0.38 against 0.77 s for the 32 dense
-    clouds of the Rayleigh-Taylor main sheet).
+    step 3 does not depend on it). From the pairs of a k-d tree:
+    ``query_pairs`` and the padding take half the time of nearest-neighbour
+    queries with a distance bound, which must be repeated with a larger ``k``
+    whenever one ball holds more points than asked for (measured: 0.38
+    against 0.77 s for the 32 dense clouds of the Rayleigh-Taylor main sheet).
     A property of one cloud and radius: a caller keeps it across windows
     (:class:`CloudMotion`).
     """

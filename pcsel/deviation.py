@@ -707,10 +707,10 @@ class Surface:
             if v.shape[0] < 2:
                 return 1.0
             d = self.tree.query(v[:: max(1, v.shape[0] // 4096)], k=2)[0][:, 1]
-        else:
-            t = self.triangles
-            e = v[t[:, 1]] - v[t[:, 0]]
-            d = np.sqrt(_dot(e, e))
+        else:  # the first edge of every triangle, one coordinate at a time (the arithmetic of _dot)
+            i, j = self.corners[0], self.corners[1]
+            dx, dy, dz = (c[j] - c[i] for c in self.columns)
+            d = np.sqrt(dx * dx + dy * dy + dz * dz)
         d = d[d > 0]
         return float(np.median(d)) if d.size else 1.0
 

@@ -351,7 +351,8 @@ def test_normals_of_a_few_triangles_or_vertices_are_those_of_the_whole_tables(sp
 
 
 def test_short_axis_reductions_are_numpys_own():
-    """The column-by-column reductions and IDW blend give the bits of numpy's axis= / einsum forms."""
+    """The column-by-column helpers give the bits of numpy's own forms: axis= reductions, stable argsort,
+    np.cross (face normals), the masked division (unit rows) and einsum (IDW blend)."""
     rng = np.random.default_rng(5)
     X = rng.normal(size=(1000, 3))
     X[7, 1] = np.nan

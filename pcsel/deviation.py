@@ -143,11 +143,14 @@ from .errors import ParameterError
 from .transport import TransportPlan
 
 __all__ = ["Deviation", "Motion", "CloudMotion", "Probe", "cloud_motion", "window_probe", "probe_bound",
-           "ball_neighbours", "vertex_neighbours",
+           "PROBE_STRIDE", "PROBE_STRIDES", "ball_neighbours", "vertex_neighbours",
            "Surface", "Surfaces", "default_radius", "window_motion", "surface_deviation", "closest_on_triangles", "MEDIAN_NEIGHBOURS", "IDW_POINTS", "GROUP_EDGES", "PHONG"]
 
 #: Every ``PROBE_STRIDE``-th vertex of a window's ends is probed before its full motion (:class:`Probe`).
 PROBE_STRIDE = 16
+#: The probes a window's refinement tries, coarse first: every 256th vertex (a subset of every 16th)
+#: rejects most far windows at a sixteenth of the probe's queries; the others go on to every 16th.
+PROBE_STRIDES = (16 * PROBE_STRIDE, PROBE_STRIDE)
 #: Dense points (at the dense density) that the default median radius holds.
 MEDIAN_NEIGHBOURS = 32
 #: Cloud points whose displacements are blended onto a mesh vertex (inverse-distance weights).

@@ -513,8 +513,8 @@ def refine(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: float,
     if deviation != "surface":
         raise ParameterError(f"The 'deviation' parameter of refine must be 'samples' or 'surface'. "
                              f"Got {deviation!r} instead.")
-    from .deviation import (CloudMotion, Deviation, Surfaces, ball_neighbours, probe_bound, surface_deviation,
-                            vertex_neighbours, window_motion, window_probe)
+    from .deviation import (PROBE_STRIDES, CloudMotion, Deviation, Surfaces, ball_neighbours, probe_bound,
+                            surface_deviation, vertex_neighbours, window_motion, window_probe)
 
     if meshes is None:
         raise ParameterError("The 'surface' deviation of refine needs the path's 'meshes'.")
@@ -575,24 +575,34 @@ def refine(clouds: Sequence[np.ndarray], areas: Sequence[float], epsilon: float,
             memo[("motion", f, l)] = memoized("motion", motion_key(f, l), compute, load=False)
         return memo[("motion", f, l)]
 
-    def probe_fn(f: int, l: int, forward: bool):
-        if ("probe", f, l, forward) not in memo:
-            memo[("probe", f, l, forward)] = window_probe(cloud_motion_fn(f, l), forward=forward)
-        return memo[("probe", f, l, forward)]
+    def probe_fn(f: int, l: int, forward: bool, stride: int):
+        if ("probe", f, l, forward, stride) not in memo:
+            memo[("probe", f, l, forward, stride)] = window_probe(cloud_motion_fn(f, l), forward=forward,
+                                                                  stride=stride)
+        return memo[("probe", f, l, forward, stride)]
+
+    def probe_lower_bound(f: int, l: int, o: int, t: float, bound: float) -> float | None:
+        """A lower bound above ``bound`` from the window's probes, or None: the forward probes first
+        (a window they reject never moves its last end), each coarse first (:data:`PROBE_STRIDES`)."""
+        lb = 0.0
+        for forward in (True, False):
+            for stride in PROBE_STRIDES:
+                probe = probe_fn(f, l, forward, stride)
+                if probe is None:  # clouds: no probes
+                    return None
+                lb = max(lb, probe_bound(surfaces, o, probe, t))
+                if lb > bound:  # a subset of the advected vertices is already too far: decided
+                    return lb
+        return None
 
     def deviation_of(f: int, l: int, o: int, t: float, bound) -> Deviation:
         """The deviation, first bounded from below by the window's probes while its motion is unknown
-        (the forward probe first: a window it rejects never moves its last end); with a bound, only
-        decided (``certify``: a node well within it is accepted on upper bounds)."""
+        (:func:`probe_lower_bound`); with a bound, only decided (``certify``: a node well within it is
+        accepted on upper bounds)."""
         if bound is not None and known_motion(f, l) is None:
-            lb = 0.0
-            for forward in (True, False):
-                probe = probe_fn(f, l, forward)
-                if probe is None:
-                    break
-                lb = max(lb, probe_bound(surfaces, o, probe, t))
-                if lb > bound:  # a subset of the advected vertices is already too far: decided
-                    return Deviation(lb, False)
+            lb = probe_lower_bound(f, l, o, t, bound)
+            if lb is not None:
+                return Deviation(lb, False)
         return surface_deviation(surfaces, o, f, l, motion_fn(f, l), t, bound=bound, certify=bound is not None)
 
     def window_deviation(f: int, l: int, o: int, t: float, bound) -> Deviation:

@@ -210,6 +210,30 @@ def test_early_reject_decides_like_the_full_computation(spheres):
                 assert bound < got.value <= full.value
 
 
+def test_probes_move_their_vertices_like_the_motion_and_bound_the_deviation(spheres):
+    """Each probe of :data:`PROBE_STRIDES` sends its vertices exactly where the full motion does (so its
+    points are advected vertices), the coarse probe's vertices are among the fine one's, and every
+    probe's bound is at most the deviation, the coarse one's at most the fine one's."""
+    comps, clouds, surfaces, plan, motion, h = spheres
+    assert dv.PROBE_STRIDES[-1] == dv.PROBE_STRIDE and dv.PROBE_STRIDES[0] % dv.PROBE_STRIDE == 0
+    cm = dv.cloud_motion(surfaces[0], surfaces[2], clouds[0], clouds[2], plan, radius=dv.default_radius(h))
+    for forward, src, targets, bend in ((True, surfaces[0], motion.targets_f, motion.bend_f),
+                                        (False, surfaces[2], motion.targets_l, motion.bend_l)):
+        at = {tuple(v): i for i, v in enumerate(src.vertices)}
+        probes = [dv.window_probe(cm, forward=forward, stride=s) for s in dv.PROBE_STRIDES]
+        rows = []
+        for stride, probe in zip(dv.PROBE_STRIDES, probes):
+            idx = np.array([at[tuple(v)] for v in probe.positions])
+            assert idx.size > 0 and np.all(idx % stride == 0)
+            assert np.array_equal(probe.targets, targets[idx]) and np.array_equal(probe.bend, bend[idx])
+            rows.append(set(idx.tolist()))
+        assert rows[0] <= rows[1] and len(rows[0]) < len(rows[1])
+        for t in (0.3, 0.5, 0.7):
+            full = dv.surface_deviation(surfaces, 1, 0, 2, motion, t).value
+            coarse, fine = (dv.probe_bound(surfaces, 1, p, t) for p in probes)
+            assert 0 < coarse <= fine <= full
+
+
 def test_certify_decides_like_the_full_computation_and_bounds_it(spheres):
     """``certify``: the same decision against the bound; an inexact value within the bound is an upper bound."""
     comps, clouds, surfaces, plan, motion, h = spheres

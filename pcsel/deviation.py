@@ -444,9 +444,10 @@ def _degenerate_uv(p, a, b, c):
     return best_v, best_w
 
 
-def _point_triangle_distances(p, verts, tris) -> np.ndarray:
-    """Distance from ``p[k]`` to triangle ``tris[k]`` of ``verts``, float64."""
-    cp = closest_on_triangles(p, *(verts[c] for c in _columns(tris)))  # contiguous indices: 1.5x faster gathers
+def _point_triangle_distances(p, verts, corners) -> np.ndarray:
+    """Distance from ``p[k]`` to the triangle of corners ``corners[0][k], corners[1][k], corners[2][k]``
+    of ``verts``, float64 (three contiguous index arrays: 1.5x faster gathers than rows of triangles)."""
+    cp = closest_on_triangles(p, *(verts[c] for c in corners))
     d = p - cp
     return np.sqrt(_dot(d, d))
 
@@ -757,7 +758,7 @@ class Surface:
             d, _ = self.tree.query(points, k=1, workers=WORKERS)
             return np.asarray(d, dtype=np.float64)
         prim = self._primitives(points)
-        return _point_triangle_distances(points, self.vertices, self.triangles[prim])
+        return _point_triangle_distances(points, self.vertices, [c[prim] for c in self.corners])
 
     def feed_max(self, points: np.ndarray, run: "_Running") -> np.ndarray:
         """Feed ``run`` the exact distances of the points that can raise its maximum.
@@ -1652,7 +1653,7 @@ class _Union:
         k = near.shape[1]
         owner, tris = _gather(self.indptr, self.ring, near.ravel())
         owner //= k
-        d = _point_triangle_distances(Q[owner], self.P, self.T[tris])
+        d = _point_triangle_distances(Q[owner], self.P, _columns(self.T[tris]))
         return _segment_min(owner, d, Q.shape[0])
 
     def exact(self, Q: np.ndarray, ub: np.ndarray, tree: cKDTree) -> np.ndarray:
@@ -1679,7 +1680,7 @@ class _Union:
         nt = self.T.shape[0]
         key = _unique(owner.astype(np.int64) * nt + tris)
         owner, tris = key // nt, key % nt
-        d = _point_triangle_distances(Q[owner], self.P, self.T[tris])
+        d = _point_triangle_distances(Q[owner], self.P, _columns(self.T[tris]))
         return np.minimum(_segment_min(owner, d, Q.shape[0]), ub)
 
 

@@ -323,7 +323,7 @@ def _brute_distances(points: np.ndarray, verts: np.ndarray, tris: np.ndarray) ->
     for s in range(0, points.shape[0], 64):
         p = points[s:s + 64]
         k = np.repeat(np.arange(p.shape[0]), tris.shape[0])
-        d = dv._point_triangle_distances(p[k], verts, np.tile(tris, (p.shape[0], 1)))
+        d = dv._point_triangle_distances(p[k], verts, dv._columns(np.tile(tris, (p.shape[0], 1))))
         out[s:s + 64] = d.reshape(p.shape[0], tris.shape[0]).min(axis=1)
     return out
 

@@ -1219,7 +1219,7 @@ def probe_bound(surfaces, o: int, probe: Probe, t: float) -> float:
     return float(surfaces[o].distances(pts).max()) if pts.shape[0] else 0.0
 
 
-def _longest_edges(P: np.ndarray, T: np.ndarray, corners: tuple | None = None) -> np.ndarray:
+def _longest_edges(P: np.ndarray, T: np.ndarray | None = None, corners: tuple | None = None) -> np.ndarray:
     """(T,) float64: longest edge of every triangle ``T`` of vertices ``P``.
 
     Coordinates are gathered one at a time (scalar gathers are ~2.5x faster
@@ -1628,7 +1628,8 @@ class _Union:
     def __init__(self, P: np.ndarray, sf: Surface, sl: Surface, motion: Motion) -> None:
         nf, tf = sf.vertices.shape[0], sf.triangles.shape[0]
         self.P = P
-        self.T = np.concatenate([sf.triangles, sl.triangles + nf])
+        # both ends' triangles as three corner columns (from each node's cached Surface.corners)
+        self.corners = tuple(np.concatenate([cf, cl + nf]) for cf, cl in zip(sf.corners, sl.corners))
         ip_f, tr_f = sf.rings
         ip_l, tr_l = sl.rings
         self.indptr = np.concatenate([ip_f[:-1], ip_l + ip_f[-1]])
@@ -1637,12 +1638,12 @@ class _Union:
             reach = float(motion.reach)
             self.long = np.concatenate([motion.long_f, motion.long_l + tf]).astype(np.int64)
         else:  # measured at this t
-            edges = _longest_edges(P, self.T)
+            edges = _longest_edges(P, corners=self.corners)
             reach = LONG_EDGES * float(np.median(edges)) if edges.size else 0.0
             self.long = np.flatnonzero(edges > reach)
         self.rho = reach / math.sqrt(3.0) * (1.0 + 1e-9) + 1e-12
         if self.long.size:
-            a, b, c = (P[self.T[self.long, k]] for k in range(3))
+            a, b, c = (P[col[self.long]] for col in self.corners)
             self.long_centre = (a + b + c) / 3.0
             self.long_radius = np.sqrt(np.maximum(np.maximum(_dot(a - self.long_centre, a - self.long_centre),
                                                              _dot(b - self.long_centre, b - self.long_centre)),
@@ -1653,7 +1654,7 @@ class _Union:
         k = near.shape[1]
         owner, tris = _gather(self.indptr, self.ring, near.ravel())
         owner //= k
-        d = _point_triangle_distances(Q[owner], self.P, _columns(self.T[tris]))
+        d = _point_triangle_distances(Q[owner], self.P, [c[tris] for c in self.corners])
         return _segment_min(owner, d, Q.shape[0])
 
     def exact(self, Q: np.ndarray, ub: np.ndarray, tree: cKDTree) -> np.ndarray:
@@ -1677,10 +1678,10 @@ class _Union:
             lo, li = np.nonzero(gap <= ub[:, None])
             owner = np.concatenate([owner, lo])
             tris = np.concatenate([tris, self.long[s + li]])
-        nt = self.T.shape[0]
+        nt = self.corners[0].shape[0]
         key = _unique(owner.astype(np.int64) * nt + tris)
         owner, tris = key // nt, key % nt
-        d = _point_triangle_distances(Q[owner], self.P, _columns(self.T[tris]))
+        d = _point_triangle_distances(Q[owner], self.P, [c[tris] for c in self.corners])
         return np.minimum(_segment_min(owner, d, Q.shape[0]), ub)
 
 

@@ -627,7 +627,7 @@ class Surface:
     def longest_edges(self) -> np.ndarray:
         """(T,) float64: the longest edge of every triangle (cached)."""
         if self._longest is None:
-            self._longest = _longest_edges(self.vertices, self.triangles, self.corners)
+            self._longest = _longest_edges(self.vertices, self.corners)
         return self._longest
 
     @property
@@ -1219,15 +1219,15 @@ def probe_bound(surfaces, o: int, probe: Probe, t: float) -> float:
     return float(surfaces[o].distances(pts).max()) if pts.shape[0] else 0.0
 
 
-def _longest_edges(P: np.ndarray, T: np.ndarray | None = None, corners: tuple | None = None) -> np.ndarray:
-    """(T,) float64: longest edge of every triangle ``T`` of vertices ``P``.
+def _longest_edges(P: np.ndarray, corners: tuple) -> np.ndarray:
+    """(T,) float64: longest edge of every triangle of vertices ``P``.
 
-    Coordinates are gathered one at a time (scalar gathers are ~2.5x faster
-    than gathering rows); the arithmetic is that of ``_dot(b - a, b - a)``.
-    ``corners``: ``T``'s columns as contiguous arrays (:attr:`Surface.corners`).
+    ``corners``: the triangles' three corner columns, contiguous
+    (:attr:`Surface.corners`, or ``_columns`` of a (T, 3) array). Coordinates
+    are gathered one at a time (scalar gathers are ~2.5x faster than gathering
+    rows); the arithmetic is that of ``_dot(b - a, b - a)``.
     """
     x, y, z = _columns(P)
-    corners = _columns(T) if corners is None else corners
 
     def squared(i: int, j: int) -> np.ndarray:
         ti, tj = corners[i], corners[j]
@@ -1246,9 +1246,9 @@ def _edge_bounds(s: Surface, target: np.ndarray, bend: np.ndarray | None) -> np.
     An edge at ``s`` is ``(1 - s) e0 + s e1 + s (1 - s) eb`` (rest, target, bend),
     no longer than ``max(|e0|, |e1|) + |eb| / 4``.
     """
-    out = np.maximum(s.longest_edges, _longest_edges(target, s.triangles, s.corners))
+    out = np.maximum(s.longest_edges, _longest_edges(target, s.corners))
     if bend is not None:
-        out += 0.25 * _longest_edges(bend, s.triangles, s.corners)
+        out += 0.25 * _longest_edges(bend, s.corners)
     return out
 
 
@@ -1638,7 +1638,7 @@ class _Union:
             reach = float(motion.reach)
             self.long = np.concatenate([motion.long_f, motion.long_l + tf]).astype(np.int64)
         else:  # measured at this t
-            edges = _longest_edges(P, corners=self.corners)
+            edges = _longest_edges(P, self.corners)
             reach = LONG_EDGES * float(np.median(edges)) if edges.size else 0.0
             self.long = np.flatnonzero(edges > reach)
         self.rho = reach / math.sqrt(3.0) * (1.0 + 1e-9) + 1e-12

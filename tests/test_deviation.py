@@ -368,7 +368,7 @@ def test_normals_of_a_few_triangles_or_vertices_are_those_of_the_whole_tables(sp
     assert lazy._unormals is None and lazy._vnormals is None  # computed for those only
     assert np.array_equal(got_t, full.unit_normals[tri])
     assert np.array_equal(got_v, full.vertex_normals[idx])
-    assert np.array_equal(dv._longest_edges(full.vertices, full.triangles),
+    assert np.array_equal(dv._longest_edges(full.vertices, dv._columns(full.triangles)),
                           np.sqrt(np.max([dv._dot(full.vertices[full.triangles[:, j]] - full.vertices[full.triangles[:, i]],
                                                   full.vertices[full.triangles[:, j]] - full.vertices[full.triangles[:, i]])
                                           for i, j in ((0, 1), (1, 2), (2, 0))], axis=0)))
